@@ -1,0 +1,35 @@
+"""bonsai-bvh: fast BVH construction and ray tracing over triangle meshes, in Python with Numba.
+
+Builders: ``sweep`` and ``binned`` SAH, ``bonsai`` mini trees (Ganestam, Barringer, Doggett,
+Akenine-Moller, JCGT 2015) and ``bonsais``, SAH guided spatial split partitioning (Ganestam &
+Doggett, Eurographics 2016), with the splitting baselines the paper compares against.
+
+>>> import bonsai_bvh
+>>> mesh = bonsai_bvh.scenes.demo()
+>>> bvh = bonsai_bvh.build(mesh.vertices, mesh.faces, method="binned")
+>>> hits = bvh.intersect(origins, directions)          # hits.t, hits.face, hits.u, hits.v
+"""
+
+from ._runtime import clear_cache
+from .api import build, method_options, methods
+from .bvh import BVH
+from .mesh import Mesh
+from .traversal import Hits
+
+__version__ = "0.1.0"
+
+__all__ = ["build", "methods", "method_options", "BVH", "Hits", "Mesh", "load_mesh", "scenes", "clear_cache",
+           "__version__"]
+
+
+def __getattr__(name):
+    # load_mesh and scenes import lazily: they are not needed to build or trace
+    if name == "load_mesh":
+        from .io import load_mesh
+
+        return load_mesh
+    if name == "scenes":
+        from . import scenes
+
+        return scenes
+    raise AttributeError(f"module 'bonsai_bvh' has no attribute {name!r}")

@@ -1,0 +1,184 @@
+"""Argument checking at the boundary between Python and the compiled kernels.
+
+Every public function funnels its array arguments through these helpers, so that a kernel only
+ever sees C-contiguous float32 / int32 arrays of the right shape (one Numba specialisation per
+kernel) and bad input raises a ``TypeError`` or ``ValueError`` that names the parameter and what
+was received, before any compiled code runs (the style of scikit-image's ``check_nD`` and
+scipy's ``check_finite``).
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+
+def _describe(a) -> str:
+    if isinstance(a, np.ndarray):
+        return f"array of shape {a.shape} and dtype {a.dtype}"
+    return f"{type(a).__name__}"
+
+
+def _as_real_array(a, name: str) -> np.ndarray:
+    """Convert ``a`` to a numpy array of a real (bool excluded) or integer dtype, or raise TypeError."""
+    if a is None:
+        raise TypeError(f"{name} must be an array, got None")
+    try:
+        arr = np.asarray(a)
+    except Exception as exc:  # ragged lists and the like
+        raise TypeError(f"{name} must be convertible to a numeric array, got {_describe(a)}: {exc}") from None
+    if arr.dtype == object or arr.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must have a real or integer dtype, got {_describe(arr)}")
+    return arr
+
+
+def as_vertices(vertices, name: str = "vertices", check_finite: bool = True) -> np.ndarray:
+    """Return ``vertices`` as a C-contiguous ``(V, 3)`` float32 array.
+
+    Raises
+    ------
+    TypeError
+        For non-numeric, complex or boolean input.
+    ValueError
+        For a wrong shape, no vertices, non-finite values (unless ``check_finite=False``) or values
+        that overflow float32.
+    """
+    arr = _as_real_array(vertices, name)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (V, 3), got {arr.shape}")
+    if arr.shape[0] == 0:
+        raise ValueError(f"{name} is empty: got shape {arr.shape}")
+    if check_finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise ValueError(f"{name} must be finite, got {arr[bad].tolist()} at row {bad}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = np.ascontiguousarray(arr, dtype=np.float32)
+    if check_finite and not np.isfinite(out).all():
+        bad = int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])
+        raise ValueError(f"{name} overflow float32 at row {bad}: {arr[bad].tolist()}")
+    return out
+
+
+def as_faces(faces, n_vertices: int, name: str = "faces") -> np.ndarray:
+    """Return ``faces`` as a C-contiguous ``(F, 3)`` int32 array with every index in ``[0, n_vertices)``.
+
+    Raises
+    ------
+    TypeError
+        For a non-integer dtype (floats are accepted only when they hold whole numbers).
+    ValueError
+        For a wrong shape, no faces, or an index out of range.
+    """
+    arr = _as_real_array(faces, name)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (F, 3), got {arr.shape}")
+    if arr.shape[0] == 0:
+        raise ValueError(f"{name} is empty: got shape {arr.shape}; a BVH needs at least one triangle")
+    if arr.dtype.kind == "f":
+        if not np.isfinite(arr).all() or not (np.floor(arr) == arr).all():
+            raise TypeError(f"{name} must hold integer vertex indices, got non-integral values of dtype {arr.dtype}")
+    lo, hi = arr.min(), arr.max()
+    if lo < 0 or hi >= n_vertices:
+        bad_mask = (arr < 0) | (arr >= n_vertices)
+        row = int(np.flatnonzero(bad_mask.any(axis=1))[0])
+        raise ValueError(
+            f"{name} index out of range: row {row} is {arr[row].tolist()}, valid indices are 0..{n_vertices - 1}"
+        )
+    return np.ascontiguousarray(arr, dtype=np.int32)
+
+
+def as_mesh_arrays(vertices, faces, check_finite: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Accept ``(vertices, faces)`` arrays or a mesh object in ``vertices`` (anything with
+    ``vertices`` and ``faces`` attributes: our ``Mesh``, a ``trimesh.Trimesh``) and return the
+    validated float32 / int32 pair."""
+    if faces is None:
+        if hasattr(vertices, "vertices") and hasattr(vertices, "faces"):
+            vertices, faces = vertices.vertices, vertices.faces
+        else:
+            raise TypeError(
+                "faces is required unless the first argument is a mesh with 'vertices' and 'faces' "
+                f"attributes, got {_describe(vertices)}"
+            )
+    v = as_vertices(vertices, check_finite=check_finite)
+    f = as_faces(faces, v.shape[0])
+    return v, f
+
+
+def as_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(origins, directions)`` as C-contiguous ``(n, 3)`` float32 arrays.
+
+    A single ray may be given as ``(3,)`` arrays; one of the two may be ``(3,)`` and is then
+    broadcast against the other. Directions need not be normalised (``t`` is measured in units
+    of the direction's length) but must be finite and non-zero.
+    """
+    o = _as_real_array(origins, "origins")
+    d = _as_real_array(directions, "directions")
+    for arr, name in ((o, "origins"), (d, "directions")):
+        if not (arr.ndim == 2 and arr.shape[1] == 3) and arr.shape != (3,):
+            raise ValueError(f"{name} must have shape (n, 3) or (3,), got {arr.shape}")
+    if o.ndim == 1 and d.ndim == 1:
+        o, d = o[None], d[None]
+    elif o.ndim == 1:
+        o = np.broadcast_to(o, d.shape)
+    elif d.ndim == 1:
+        d = np.broadcast_to(d, o.shape)
+    if o.shape[0] != d.shape[0]:
+        raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
+    o = np.ascontiguousarray(o, dtype=np.float32)
+    d = np.ascontiguousarray(d, dtype=np.float32)
+    if not np.isfinite(o).all():
+        bad = int(np.flatnonzero(~np.isfinite(o).all(axis=1))[0])
+        raise ValueError(f"origins must be finite, got {o[bad].tolist()} at row {bad}")
+    if not np.isfinite(d).all():
+        bad = int(np.flatnonzero(~np.isfinite(d).all(axis=1))[0])
+        raise ValueError(f"directions must be finite, got {d[bad].tolist()} at row {bad}")
+    zero = ~(d != 0).any(axis=1)
+    if zero.any():
+        bad = int(np.flatnonzero(zero)[0])
+        raise ValueError(f"directions must be non-zero, got [0, 0, 0] at row {bad}")
+    return o, d
+
+
+def as_ray_bounds(value, n: int, name: str, default: float) -> np.ndarray:
+    """Return a ray interval bound (``t_min`` / ``t_max``) as a C-contiguous ``(n,)`` float32 array.
+
+    Accepts a scalar or an ``(n,)`` array; NaN is rejected, ``inf`` is allowed.
+    """
+    if value is None:
+        value = default
+    arr = _as_real_array(value, name)
+    if arr.ndim == 0:
+        arr = np.full(n, arr, dtype=np.float32)
+    elif arr.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or have shape ({n},), got {arr.shape}")
+    arr = np.ascontiguousarray(arr, dtype=np.float32)
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} must not be NaN")
+    return arr
+
+
+def check_int(value, name: str, low: int | None = None, high: int | None = None) -> int:
+    """Check that ``value`` is an integer (not bool) within ``[low, high]`` and return it as ``int``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    value = int(value)
+    if (low is not None and value < low) or (high is not None and value > high):
+        rng = f"[{low if low is not None else '-inf'}, {high if high is not None else 'inf'}]"
+        raise ValueError(f"{name} must be in {rng}, got {value}")
+    return value
+
+
+def check_float(value, name: str, low: float | None = None, high: float | None = None,
+                low_open: bool = False) -> float:
+    """Check that ``value`` is a finite real number within the given range and return it as ``float``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    if low is not None and (value < low or (low_open and value == low)):
+        raise ValueError(f"{name} must be {'>' if low_open else '>='} {low}, got {value}")
+    if high is not None and value > high:
+        raise ValueError(f"{name} must be <= {high}, got {value}")
+    return value

@@ -1,0 +1,112 @@
+"""Builder options: one frozen dataclass per method, each field with a default and a one-line doc.
+
+Shared fields come by inheritance from :class:`BuildOptions` (the cost model of
+``DESIGN.md`` section 2 and the thread count), as madmann91/bvh's builder ``Config`` structs
+inherit from each other. Each field declares its type and range once, in :func:`option`; the
+check runs in ``__post_init__``, so an options object that exists is a valid one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields
+
+from . import _validate
+
+
+def option(default, doc: str, kind: str, low=None, high=None, choices=None, low_open=False):
+    """A dataclass field with a documented default and a range check.
+
+    ``kind`` is ``"int"``, ``"float"``, ``"bool"``, ``"choice"`` or ``"threads"``.
+    """
+    return field(default=default, metadata={"doc": doc, "kind": kind, "low": low, "high": high,
+                                            "choices": choices, "low_open": low_open})
+
+
+def _check_field(f: dataclasses.Field, value):
+    m = f.metadata
+    kind = m.get("kind")
+    name = f.name
+    if kind == "int":
+        return _validate.check_int(value, name, m["low"], m["high"])
+    if kind == "float":
+        return _validate.check_float(value, name, m["low"], m["high"], m["low_open"])
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise TypeError(f"{name} must be True or False, got {value!r}")
+        return value
+    if kind == "threads":
+        if value is None:
+            return None
+        import numba
+
+        return _validate.check_int(value, name, 1, numba.config.NUMBA_NUM_THREADS)
+    if kind == "choice":
+        # A choice may also be a number where the field allows it (e.g. mini_tree_size="auto" or 4096).
+        if isinstance(value, str):
+            if value not in m["choices"]:
+                raise ValueError(f"{name} must be one of {list(m['choices'])} or a number, got {value!r}")
+            return value
+        if m["low"] is not None:
+            return _validate.check_int(value, name, m["low"], m["high"])
+        raise ValueError(f"{name} must be one of {list(m['choices'])}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """Options that every builder accepts (the cost model of DESIGN.md section 2 and threads)."""
+
+    max_leaf_size: int = option(8, "largest leaf; above it a split is forced (median when the SAH finds none)",
+                                "int", 1, 255)
+    traversal_cost: float = option(1.0, "SAH cost C_t of visiting an inner node", "float", 0.0, 1e6)
+    intersection_cost: float = option(1.0, "SAH cost C_i of one ray-triangle test", "float", 0.0, 1e6,
+                                      low_open=True)
+    n_threads: int | None = option(None, "threads for the build (None: Numba's default, all cores)", "threads")
+
+    def __post_init__(self):
+        for f in fields(self):
+            object.__setattr__(self, f.name, _check_field(f, getattr(self, f.name)))
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, object, str]]:
+        """``(name, default, doc)`` for every field, for help texts and the README."""
+        return [(f.name, f.default, f.metadata.get("doc", "")) for f in fields(cls)]
+
+    def as_dict(self) -> dict:
+        """The options as a plain dict (JSON-serialisable)."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class SweepOptions(BuildOptions):
+    """Full sweep SAH: every split position between consecutive centroids on every axis."""
+
+
+@dataclass(frozen=True)
+class BinnedOptions(BuildOptions):
+    """Binned SAH (Wald 2007) with ``n_bins`` bins per axis."""
+
+    n_bins: int = option(32, "bins per axis for the SAH evaluation (Embree uses 32)", "int", 2, 256)
+
+
+def make_options(options_cls: type[BuildOptions], method: str, options: BuildOptions | None,
+                 kwargs: dict) -> BuildOptions:
+    """Build the options object of ``method`` from keyword arguments or an options instance.
+
+    Raises ``TypeError`` for an unknown keyword (listing the valid ones), for an options object
+    of another class, or when both an object and keywords are given.
+    """
+    if options is not None:
+        if kwargs:
+            raise TypeError(f"pass either options= or keyword options, not both (got options= and {sorted(kwargs)})")
+        if type(options) is not options_cls:
+            raise TypeError(f"method {method!r} takes options of type {options_cls.__name__}, "
+                            f"got {type(options).__name__}")
+        return options
+    valid = [f.name for f in fields(options_cls)]
+    unknown = sorted(set(kwargs) - set(valid))
+    if unknown:
+        raise TypeError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+                        f"for method {method!r}; valid options: {', '.join(valid)}")
+    return options_cls(**kwargs)

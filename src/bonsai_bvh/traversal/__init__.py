@@ -1,0 +1,114 @@
+"""Tracing rays through a BVH from Python: validated arrays in, numpy arrays out.
+
+Rays are processed in chunks of ``CHUNK`` rays, one parallel kernel call per chunk, so that
+Ctrl-C interrupts a long batch between chunks and a progress callback can be reported. Inside a
+chunk, ``prange`` runs over blocks of ``BLOCK`` consecutive rays (coherent rays stay together).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from ..layouts.wide import WideNodes
+from .wide import any_batch, closest_batch, stack_size
+
+CHUNK = 1 << 16
+"""Rays per kernel call."""
+BLOCK = 32
+"""Rays per ``prange`` iteration (scheduled dynamically, in iterations of one block)."""
+
+
+class TraceData(NamedTuple):
+    """What the traversal kernels need: a wide BVH and its leaf triangles.
+
+    Attributes
+    ----------
+    wide : WideNodes
+    tri : (R, 9) float32
+        Triangle vertices of each reference, in leaf order.
+    ref_face : (R,) int32
+        Face id of each reference.
+    n_stack : int
+        Stack entries per ray (from the tree depth).
+    """
+
+    wide: WideNodes
+    tri: np.ndarray
+    ref_face: np.ndarray
+    n_stack: int
+
+
+def make_trace_data(wide: WideNodes, tri: np.ndarray, ref_face: np.ndarray) -> TraceData:
+    return TraceData(wide, tri, ref_face, stack_size(wide.depth, wide.width))
+
+
+@dataclass(frozen=True)
+class Hits:
+    """Closest hits of a batch of ``n`` rays.
+
+    Attributes
+    ----------
+    t : (n,) float32
+        Distance along the ray in units of the direction's length; ``inf`` for a miss.
+    face : (n,) int32
+        Index of the face hit; -1 for a miss.
+    u, v : (n,) float32
+        Barycentric coordinates of the hit, ``P = (1 - u - v) v0 + u v1 + v v2``; 0 for a miss.
+    """
+
+    t: np.ndarray
+    face: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        """``(n,)`` bool, True where the ray hit a face."""
+        return self.face >= 0
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _chunks(n: int):
+    for b in range(0, n, CHUNK):
+        yield b, min(n, b + CHUNK)
+
+
+def closest_hits(data: TraceData, org, dirs, t_min, t_max, stats: bool = False, progress=None):
+    """Closest hits of the (validated) rays. Returns ``(Hits, stats)`` where ``stats`` is an
+    ``(n, 2)`` int32 array of node visits and triangle tests per ray, or None."""
+    n = org.shape[0]
+    out_t = np.empty(n, np.float32)
+    out_f = np.empty(n, np.int32)
+    out_u = np.empty(n, np.float32)
+    out_v = np.empty(n, np.float32)
+    out_s = np.zeros((n if stats else 0, 2), np.int32)
+    w = data.wide
+    with numba.parallel_chunksize(1):
+        for b, e in _chunks(n):
+            closest_batch(w.bounds, w.child, w.count, data.tri, data.ref_face, org[b:e], dirs[b:e],
+                          t_min[b:e], t_max[b:e], data.n_stack, BLOCK,
+                          out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
+            if progress is not None:
+                progress("trace", e / n)
+    return Hits(out_t, out_f, out_u, out_v), (out_s if stats else None)
+
+
+def any_hits(data: TraceData, org, dirs, t_min, t_max, stats: bool = False, progress=None):
+    """Any-hit (occlusion) of the (validated) rays. Returns ``((n,) bool, stats or None)``."""
+    n = org.shape[0]
+    out_h = np.empty(n, np.bool_)
+    out_s = np.zeros((n if stats else 0, 2), np.int32)
+    w = data.wide
+    with numba.parallel_chunksize(1):
+        for b, e in _chunks(n):
+            any_batch(w.bounds, w.child, w.count, data.tri, org[b:e], dirs[b:e], t_min[b:e], t_max[b:e],
+                      data.n_stack, BLOCK, out_h[b:e], out_s[b:e] if stats else out_s)
+            if progress is not None:
+                progress("trace", e / n)
+    return out_h, (out_s if stats else None)

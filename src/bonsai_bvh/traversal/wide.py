@@ -1,0 +1,208 @@
+"""Ray traversal of a ``W``-wide BVH: closest hit, any hit, and traversal statistics.
+
+Three layers (the stumpy pattern): ``closest_one`` / ``any_one`` trace one ray (serial, callable
+from tests), ``closest_batch`` / ``any_batch`` run them over blocks of rays with ``prange``, and
+``traversal/__init__.py`` validates, chunks and reports progress from Python.
+
+Per ray: precomputed safe inverse direction and watertight shear (``triangle.ray_setup``); a
+slab test per child that is conservative against float rounding (the far distance is scaled by
+``1 + 2 gamma(3)``, Ize 2013, so a box whose face a hit lies on is not missed); hit children
+sorted near to far and pushed far-first, so the nearest is visited first (ordered traversal);
+an entry popped farther than the best hit so far is skipped. The stack lives in arrays allocated
+once per block of rays and sized from the tree depth, so it cannot overflow.
+
+Ties are broken by face id: among hits at the same ``t`` the smallest face wins. The result is
+therefore the same for every builder, layout and thread count, and equal to brute force.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from ..kernels.jit import kernel, parallel_kernel
+from .triangle import ray_setup, watertight
+
+ROBUST = np.float32(1.0 + 2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
+MARGIN = np.float32(1.0 + 2.0**-16)
+"""Boxes are culled only when they start beyond ``best_t * MARGIN``: a hit on a box face may be
+computed an ulp or two nearer than the box entry, and a near-tie must still be looked at."""
+F0 = np.float32(0.0)
+
+
+def stack_size(depth: int, width: int) -> int:
+    """Stack entries one ray needs in a tree of ``depth`` wide nodes: at most ``W`` per level."""
+    return depth * width + 2
+
+
+@kernel
+def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_min, t_max,
+                st_node, st_cnt, st_t, hit_d, hit_c, hit_n):
+    """Closest hit of one ray. Returns ``(t, face, u, v, node_visits, triangle_tests)``;
+    ``face = -1`` and ``t = inf`` for a miss. ``st_*`` is the stack (``stack_size`` entries) and
+    ``hit_*`` scratch for the children of one node (``W`` entries), allocated by the caller."""
+    width = child.shape[1]
+    ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+    nx = 0 if ix >= F0 else 3
+    ny = 1 if iy >= F0 else 4
+    nz = 2 if iz >= F0 else 5
+    fx = 3 - nx
+    fy = 5 - ny
+    fz = 7 - nz
+    best_t = t_max
+    cull = t_max * MARGIN
+    best_f = -1
+    best_u = F0
+    best_v = F0
+    visits = 0
+    tests = 0
+    st_node[0] = 0
+    st_cnt[0] = 0
+    st_t[0] = t_min
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        if st_t[sp] > cull:
+            continue
+        cnt = st_cnt[sp]
+        if cnt > 0:
+            first = st_node[sp]
+            for r in range(first, first + cnt):
+                tests += 1
+                # tested against the ray's own interval, not the best hit so far, so that each
+                # (ray, triangle) pair gives the same answer whatever the visiting order
+                hit, t, u, v = watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+                if hit and t <= best_t:
+                    f = ref_face[r]
+                    if t < best_t or best_f < 0 or f < best_f:
+                        best_t = t
+                        best_f = f
+                        best_u = u
+                        best_v = v
+                        cull = best_t * MARGIN
+            continue
+        node = st_node[sp]
+        visits += 1
+        nh = 0
+        for c in range(width):
+            t0 = (bounds[node, nx, c] - ox) * ix
+            t1 = (bounds[node, fx, c] - ox) * ix
+            t0 = max(t0, (bounds[node, ny, c] - oy) * iy)
+            t1 = min(t1, (bounds[node, fy, c] - oy) * iy)
+            t0 = max(t0, (bounds[node, nz, c] - oz) * iz)
+            t1 = min(t1, (bounds[node, fz, c] - oz) * iz)
+            t0 = max(t0, t_min)
+            t1 = min(t1 * ROBUST, cull)
+            if t0 <= t1:
+                # insertion into the hit list, sorted by entry distance (near first)
+                j = nh
+                while j > 0 and hit_d[j - 1] > t0:
+                    hit_d[j] = hit_d[j - 1]
+                    hit_c[j] = hit_c[j - 1]
+                    hit_n[j] = hit_n[j - 1]
+                    j -= 1
+                hit_d[j] = t0
+                hit_c[j] = child[node, c]
+                hit_n[j] = count[node, c]
+                nh += 1
+        # push far to near so that the nearest is popped first
+        for j in range(nh - 1, -1, -1):
+            st_node[sp] = hit_c[j]
+            st_cnt[sp] = hit_n[j]
+            st_t[sp] = hit_d[j]
+            sp += 1
+    if best_f < 0:
+        return np.float32(np.inf), -1, F0, F0, visits, tests
+    return best_t, best_f, best_u, best_v, visits, tests
+
+
+@kernel
+def any_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt):
+    """Whether the ray hits any triangle with ``t_min <= t <= t_max``.
+    Returns ``(hit, node_visits, triangle_tests)``."""
+    width = child.shape[1]
+    ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+    nx = 0 if ix >= F0 else 3
+    ny = 1 if iy >= F0 else 4
+    nz = 2 if iz >= F0 else 5
+    fx = 3 - nx
+    fy = 5 - ny
+    fz = 7 - nz
+    visits = 0
+    tests = 0
+    st_node[0] = 0
+    st_cnt[0] = 0
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        cnt = st_cnt[sp]
+        if cnt > 0:
+            first = st_node[sp]
+            for r in range(first, first + cnt):
+                tests += 1
+                hit, t, u, v = watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+                if hit:
+                    return True, visits, tests
+            continue
+        node = st_node[sp]
+        visits += 1
+        for c in range(width):
+            t0 = (bounds[node, nx, c] - ox) * ix
+            t1 = (bounds[node, fx, c] - ox) * ix
+            t0 = max(t0, (bounds[node, ny, c] - oy) * iy)
+            t1 = min(t1, (bounds[node, fy, c] - oy) * iy)
+            t0 = max(t0, (bounds[node, nz, c] - oz) * iz)
+            t1 = min(t1, (bounds[node, fz, c] - oz) * iz)
+            t0 = max(t0, t_min)
+            t1 = min(t1 * ROBUST, t_max)
+            if t0 <= t1:
+                st_node[sp] = child[node, c]
+                st_cnt[sp] = count[node, c]
+                sp += 1
+    return False, visits, tests
+
+
+@parallel_kernel
+def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, n_stack, block,
+                  out_t, out_face, out_u, out_v, out_stats):
+    """Closest hits of every ray, in ``prange`` blocks of ``block`` rays. ``out_stats`` is
+    ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    keep = out_stats.shape[0] > 0
+    for bi in prange(n_blocks):
+        st_node = np.empty(n_stack, np.int32)
+        st_cnt = np.empty(n_stack, np.int32)
+        st_t = np.empty(n_stack, np.float32)
+        hit_d = np.empty(child.shape[1], np.float32)
+        hit_c = np.empty(child.shape[1], np.int32)
+        hit_n = np.empty(child.shape[1], np.int32)
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
+                                               org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                               t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n)
+            out_t[i] = t
+            out_face[i] = f
+            out_u[i] = u
+            out_v[i] = v
+            if keep:
+                out_stats[i, 0] = vis
+                out_stats[i, 1] = tst
+
+
+@parallel_kernel
+def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block, out_hit, out_stats):
+    """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    keep = out_stats.shape[0] > 0
+    for bi in prange(n_blocks):
+        st_node = np.empty(n_stack, np.int32)
+        st_cnt = np.empty(n_stack, np.int32)
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
+                                  dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt)
+            out_hit[i] = h
+            if keep:
+                out_stats[i, 0] = vis
+                out_stats[i, 1] = tst
