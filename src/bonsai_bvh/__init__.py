@@ -24,12 +24,10 @@ __all__ = ["build", "methods", "method_options", "BVH", "Hits", "Mesh", "load_me
 
 def __getattr__(name):
     # load_mesh and scenes import lazily: they are not needed to build or trace
+    import importlib
+
     if name == "load_mesh":
-        from .io import load_mesh
-
-        return load_mesh
+        return importlib.import_module(".io", __name__).load_mesh
     if name == "scenes":
-        from . import scenes
-
-        return scenes
+        return importlib.import_module(".scenes", __name__)
     raise AttributeError(f"module 'bonsai_bvh' has no attribute {name!r}")
