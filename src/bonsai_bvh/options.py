@@ -57,6 +57,8 @@ def _check_field(f: dataclasses.Field, value):
 class BuildOptions:
     """Options that every builder accepts (the cost model of DESIGN.md section 2 and threads)."""
 
+    min_leaf_size: int = option(1, "nodes of at most this many references become leaves without a split search",
+                                "int", 1, 255)
     max_leaf_size: int = option(8, "largest leaf; above it a split is forced (median when the SAH finds none)",
                                 "int", 1, 255)
     traversal_cost: float = option(1.0, "SAH cost C_t of visiting an inner node", "float", 0.0, 1e6)
@@ -67,6 +69,14 @@ class BuildOptions:
     def __post_init__(self):
         for f in fields(self):
             object.__setattr__(self, f.name, _check_field(f, getattr(self, f.name)))
+        if self.min_leaf_size > self.max_leaf_size:
+            raise ValueError(f"min_leaf_size ({self.min_leaf_size}) must not exceed max_leaf_size "
+                             f"({self.max_leaf_size})")
+
+    def cost_args(self) -> tuple:
+        """``(traversal_cost, intersection_cost, min_leaf_size, max_leaf_size)`` as kernel arguments."""
+        return (float(self.traversal_cost), float(self.intersection_cost), int(self.min_leaf_size),
+                int(self.max_leaf_size))
 
     @classmethod
     def describe(cls) -> list[tuple[str, object, str]]:

@@ -1,18 +1,24 @@
 """Binned SAH (Wald, "On fast construction of SAH-based bounding volume hierarchies", 2007).
 
 Embree's default builder ("BinnedSAH" in the paper): at every node the reference centroids are
-projected into ``n_bins`` equal bins per axis over the node's centroid bounds; the SAH is evaluated
-at the ``n_bins - 1`` bin boundaries of each axis and the cheapest wins. Work per node is O(n) plus
-O(n_bins); nodes with few references use fewer bins (``min(n_bins, max(4, n))``), since clearing and
-sweeping the bins is the fixed cost that dominates near the leaves (DESIGN.md section 6).
+projected into equal bins per axis over the node's centroid bounds; the SAH is evaluated at the bin
+boundaries of each axis and the cheapest wins. Work per node is O(n) plus O(bins).
 
-Steps of one node (``binned_subtree``):
+Steps of one node (``binned_node`` and ``split_node``):
 
 1. centroid bounds of the node;
 2. bin every reference on every axis (count and box per bin);
-3. sweep the bins left to right (prefix boxes) and right to left (the cost of every boundary);
+3. sweep the bins right to left (suffix boxes), then left to right (the cost of every boundary);
 4. the leaf rule of ``kernels/sah.py``; no valid split above ``max_leaf_size`` -> median split;
-5. in-place partition of the reference indices by bin, child boxes from the bin sweep.
+5. in-place partition of the references themselves by bin (the rows of ``lower, upper, face`` move,
+   so later passes read memory in order), child boxes from the bin sweep.
+
+Small nodes use fewer bins, ``min(n_bins, max(4, n // 2))``: clearing and sweeping 3 x 32 bins is
+the fixed cost that dominates near the leaves (DESIGN.md section 6).
+
+Parallelism (``parallel.py``): the root's binning runs over chunks in parallel, the levels of the
+top of the tree are built breadth first with one ``prange`` over the nodes of a level, and the
+subtrees below ``task_threshold`` references are built depth first as parallel tasks.
 """
 
 from __future__ import annotations
@@ -22,16 +28,29 @@ from numba import prange
 
 from ..kernels.aabb import half_area
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.sah import make_leaf
-from ..layouts.binary import new_pool
+from ..kernels.sah import make_leaf, small_leaf
 from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from .sweep import gather_refs, write_box
-from .topdown import START, child_pair, new_stack, push, push_children
+from .topdown import child_pair, new_stack, push, push_children
 
 INF32 = np.float32(np.inf)
+
+
+@kernel
+def new_scratch(n_bins):
+    """Scratch of one worker: bin boxes ``(3, n_bins, 6)`` float32 (lower xyz, upper xyz), bin
+    counts ``(3, n_bins)``, suffix areas ``(n_bins,)``, child boxes ``(2, 6)`` and child centroid
+    bounds ``(2, 6)`` (lower xyz, upper xyz), bin scales ``(3,)``."""
+    return (np.empty((3, n_bins, 6), np.float32), np.empty((3, n_bins), np.int64), np.empty(n_bins, np.float64),
+            np.empty((2, 6), np.float32), np.empty((2, 6), np.float32), np.empty(3, np.float32))
+
+
+@kernel
+def bins_for(n, n_bins):
+    """Bins used for a node of ``n`` references."""
+    return min(n_bins, max(4, n // 2))
 
 
 @kernel
@@ -46,221 +65,357 @@ def bin_of(c, cmin, scale, nb):
 
 
 @kernel
-def binned_node(lower, upper, cen, idx, b, e, n_bins, bins_lo, bins_hi, bins_n, rarea, out_lo, out_hi):
-    """Best binned split of the references ``idx[b:e]``.
+def centroid_bounds(lower, upper, b, e, cb):
+    """``cb[0:3], cb[3:6]`` = bounds of (twice) the centroids of rows ``[b, e)``."""
+    l0 = l1 = l2 = INF32
+    u0 = u1 = u2 = -INF32
+    for i in range(b, e):
+        c0 = lower[i, 0] + upper[i, 0]
+        c1 = lower[i, 1] + upper[i, 1]
+        c2 = lower[i, 2] + upper[i, 2]
+        l0 = min(l0, c0)
+        l1 = min(l1, c1)
+        l2 = min(l2, c2)
+        u0 = max(u0, c0)
+        u1 = max(u1, c1)
+        u2 = max(u2, c2)
+    cb[0] = l0
+    cb[1] = l1
+    cb[2] = l2
+    cb[3] = u0
+    cb[4] = u1
+    cb[5] = u2
 
-    Returns ``(axis, split_bin, sum_an, cmin_axis, scale_axis, nb)``: references whose bin on
-    ``axis`` is below ``split_bin`` go left. ``sum_an`` is ``inf`` when no split exists (all
-    centroids in one bin). The child boxes are written to ``out_lo[0:2], out_hi[0:2]``.
-    ``bins_*`` and ``rarea`` are scratch of ``n_bins`` entries per axis.
-    """
-    n = e - b
-    nb = min(n_bins, max(4, n))
-    # 1. centroid bounds
-    cmin = np.empty(3, np.float32)
-    cmax = np.empty(3, np.float32)
+
+@kernel
+def bin_scales(cb, nb, scales):
+    """Per-axis bin scale into ``scales`` (0 for an axis of zero centroid extent)."""
+    k = np.float32(nb) * np.float32(0.9999)
     for a in range(3):
-        cmin[a] = INF32
-        cmax[a] = -INF32
-    for k in range(b, e):
-        i = idx[k]
-        for a in range(3):
-            cmin[a] = min(cmin[a], cen[i, a])
-            cmax[a] = max(cmax[a], cen[i, a])
-    scale = np.zeros(3, np.float32)
-    for a in range(3):
-        ext = cmax[a] - cmin[a]
-        if ext > 0:
-            scale[a] = np.float32(nb) / ext * np.float32(0.9999)
-    # 2. binning
+        ext = cb[3 + a] - cb[a]
+        scales[a] = k / ext if ext > 0 else np.float32(0)
+
+
+@kernel
+def clear_bins(bins, bins_n, nb):
     for a in range(3):
         for j in range(nb):
             bins_n[a, j] = 0
             for c in range(3):
-                bins_lo[a, j, c] = INF32
-                bins_hi[a, j, c] = -INF32
-    for k in range(b, e):
-        i = idx[k]
+                bins[a, j, c] = INF32
+                bins[a, j, 3 + c] = -INF32
+
+
+@kernel
+def accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
+    """Add rows ``[b, e)`` to the bins (which must be cleared or hold earlier rows)."""
+    s0, s1, s2 = scales[0], scales[1], scales[2]
+    m0, m1, m2 = cb[0], cb[1], cb[2]
+    for i in range(b, e):
+        lx, ly, lz = lower[i, 0], lower[i, 1], lower[i, 2]
+        ux, uy, uz = upper[i, 0], upper[i, 1], upper[i, 2]
         for a in range(3):
-            if scale[a] == 0:
+            if a == 0:
+                s, c, m = s0, lx + ux, m0
+            elif a == 1:
+                s, c, m = s1, ly + uy, m1
+            else:
+                s, c, m = s2, lz + uz, m2
+            if s == 0:
                 continue
-            j = bin_of(cen[i, a], cmin[a], scale[a], nb)
+            j = bin_of(c, m, s, nb)
             bins_n[a, j] += 1
-            for c in range(3):
-                bins_lo[a, j, c] = min(bins_lo[a, j, c], lower[i, c])
-                bins_hi[a, j, c] = max(bins_hi[a, j, c], upper[i, c])
-    # 3. sweep
+            bb = bins[a, j]
+            bb[0] = min(bb[0], lx)
+            bb[1] = min(bb[1], ly)
+            bb[2] = min(bb[2], lz)
+            bb[3] = max(bb[3], ux)
+            bb[4] = max(bb[4], uy)
+            bb[5] = max(bb[5], uz)
+
+
+@kernel
+def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
+    """Cheapest bin boundary over the three axes. Returns ``(axis, split_bin, sum_an)``, axis -1
+    when no boundary leaves both sides non-empty. ``child[0], child[1]`` receive the child boxes."""
     best = np.inf
     best_axis = -1
     best_bin = -1
     for a in range(3):
-        if scale[a] == 0:
+        if scales[a] == 0:
             continue
-        # right to left: rarea[j] = area of bins j..nb-1, with its count in the running sum
         lx = ly = lz = INF32
         ux = uy = uz = -INF32
         for j in range(nb - 1, 0, -1):
-            lx = min(lx, bins_lo[a, j, 0])
-            ly = min(ly, bins_lo[a, j, 1])
-            lz = min(lz, bins_lo[a, j, 2])
-            ux = max(ux, bins_hi[a, j, 0])
-            uy = max(uy, bins_hi[a, j, 1])
-            uz = max(uz, bins_hi[a, j, 2])
+            bb = bins[a, j]
+            lx = min(lx, bb[0])
+            ly = min(ly, bb[1])
+            lz = min(lz, bb[2])
+            ux = max(ux, bb[3])
+            uy = max(uy, bb[4])
+            uz = max(uz, bb[5])
             rarea[j] = half_area(lx, ly, lz, ux, uy, uz)
         lx = ly = lz = INF32
         ux = uy = uz = -INF32
         nl = 0
         for j in range(nb - 1):
-            lx = min(lx, bins_lo[a, j, 0])
-            ly = min(ly, bins_lo[a, j, 1])
-            lz = min(lz, bins_lo[a, j, 2])
-            ux = max(ux, bins_hi[a, j, 0])
-            uy = max(uy, bins_hi[a, j, 1])
-            uz = max(uz, bins_hi[a, j, 2])
+            bb = bins[a, j]
+            lx = min(lx, bb[0])
+            ly = min(ly, bb[1])
+            lz = min(lz, bb[2])
+            ux = max(ux, bb[3])
+            uy = max(uy, bb[4])
+            uz = max(uz, bb[5])
             nl += bins_n[a, j]
-            nr = n - nl
-            if nl == 0 or nr == 0:
+            if nl == 0 or nl == n:
                 continue
-            cost = half_area(lx, ly, lz, ux, uy, uz) * nl + rarea[j + 1] * nr
+            cost = half_area(lx, ly, lz, ux, uy, uz) * nl + rarea[j + 1] * (n - nl)
             if cost < best:
                 best = cost
                 best_axis = a
                 best_bin = j + 1
-    if best_axis < 0:
-        return -1, -1, np.inf, np.float32(0), np.float32(0), nb
-    # child boxes of the winner
-    for s in range(2):
-        for c in range(3):
-            out_lo[s, c] = INF32
-            out_hi[s, c] = -INF32
-    for j in range(nb):
-        s = 0 if j < best_bin else 1
-        for c in range(3):
-            out_lo[s, c] = min(out_lo[s, c], bins_lo[best_axis, j, c])
-            out_hi[s, c] = max(out_hi[s, c], bins_hi[best_axis, j, c])
-    return best_axis, best_bin, best, cmin[best_axis], scale[best_axis], nb
+    if best_axis >= 0:
+        for sd in range(2):
+            for c in range(3):
+                child[sd, c] = INF32
+                child[sd, 3 + c] = -INF32
+        for j in range(nb):
+            sd = 0 if j < best_bin else 1
+            bb = bins[best_axis, j]
+            for c in range(3):
+                child[sd, c] = min(child[sd, c], bb[c])
+                child[sd, 3 + c] = max(child[sd, 3 + c], bb[3 + c])
+    return best_axis, best_bin, best
 
 
 @kernel
-def partition_by_bin(cen, idx, b, e, axis, split_bin, cmin, scale, nb):
-    """In-place partition of ``idx[b:e]``: references with bin < ``split_bin`` first; returns the split."""
+def swap_rows(lower, upper, face, i, j):
+    for c in range(3):
+        t = lower[i, c]
+        lower[i, c] = lower[j, c]
+        lower[j, c] = t
+        t = upper[i, c]
+        upper[i, c] = upper[j, c]
+        upper[j, c] = t
+    f = face[i]
+    face[i] = face[j]
+    face[j] = f
+
+
+@kernel
+def add_centroid(cb, lower, upper, i):
+    for c in range(3):
+        x = lower[i, c] + upper[i, c]
+        cb[c] = min(cb[c], x)
+        cb[3 + c] = max(cb[3 + c], x)
+
+
+@kernel
+def partition_rows(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, child_cb):
+    """Hoare partition of rows ``[b, e)``: bin < ``split_bin`` first; returns the split position.
+    The centroid bounds of both sides are accumulated into ``child_cb[0], child_cb[1]``."""
+    for sd in range(2):
+        for c in range(3):
+            child_cb[sd, c] = INF32
+            child_cb[sd, 3 + c] = -INF32
+    left = child_cb[0]
+    right = child_cb[1]
     i = b
     j = e - 1
     while True:
-        while i <= j and bin_of(cen[idx[i], axis], cmin, scale, nb) < split_bin:
+        while i <= j and bin_of(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin:
+            add_centroid(left, lower, upper, i)
             i += 1
-        while i <= j and bin_of(cen[idx[j], axis], cmin, scale, nb) >= split_bin:
+        while i <= j and bin_of(lower[j, axis] + upper[j, axis], cmin, scale, nb) >= split_bin:
+            add_centroid(right, lower, upper, j)
             j -= 1
         if i >= j:
             break
-        t = idx[i]
-        idx[i] = idx[j]
-        idx[j] = t
+        swap_rows(lower, upper, face, i, j)
+        add_centroid(left, lower, upper, i)
+        add_centroid(right, lower, upper, j)
         i += 1
         j -= 1
     return i
 
 
 @kernel
-def binned_subtree(lower, upper, cen, idx, slot, b, e, side, p_lower, p_upper, p_first, p_count,
-                   n_bins, ct, ci, max_leaf, defer_lo, defer_hi, tasks, n_tasks):
-    """Build the subtree over ``idx[b:e]`` rooted at pool ``slot`` (box already written); see
-    ``sweep.sweep_subtree`` for the deferral of tasks. Returns the new number of tasks."""
-    bins_lo = np.empty((3, n_bins, 3), np.float32)
-    bins_hi = np.empty((3, n_bins, 3), np.float32)
-    bins_n = np.empty((3, n_bins), np.int64)
-    rarea = np.empty(n_bins, np.float64)
-    child_lo = np.empty((2, 3), np.float32)
-    child_hi = np.empty((2, 3), np.float32)
+def rows_box(lower, upper, b, e, box):
+    """``box[0:3], box[3:6]`` = union box of rows ``[b, e)``."""
+    for c in range(3):
+        box[c] = INF32
+        box[3 + c] = -INF32
+    for i in range(b, e):
+        for c in range(3):
+            box[c] = min(box[c], lower[i, c])
+            box[3 + c] = max(box[3 + c], upper[i, c])
+
+
+@kernel
+def split_node(lower, upper, face, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bins,
+               ct, ci, min_leaf, max_leaf, scratch, binned):
+    """Decide and carry out the split of one node (pool slot ``s`` over rows ``[b, e)`` whose
+    centroid bounds are ``cb``, 6 floats).
+
+    When ``binned`` is True the bins in ``scratch`` already hold the node's references (the root,
+    binned in parallel). Returns the split position ``m`` and the left child's slot ``c``, or
+    ``(-1, -1)`` when the node became a leaf; the children's centroid bounds are left in
+    ``scratch[4]``.
+    """
+    bins, bins_n, rarea, child, child_cb, scales = scratch
+    n = e - b
+    if small_leaf(n, min_leaf):
+        p_first[s] = b
+        p_count[s] = n
+        return -1, -1
+    area = half_area(p_lower[s, 0], p_lower[s, 1], p_lower[s, 2], p_upper[s, 0], p_upper[s, 1], p_upper[s, 2])
+    nb = bins_for(n, n_bins)
+    bin_scales(cb, nb, scales)
+    if not binned:
+        clear_bins(bins, bins_n, nb)
+        accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n)
+    axis, split_bin, sum_an = sweep_bins(n, nb, scales, bins, bins_n, rarea, child)
+    if make_leaf(n, sum_an, area, ct, ci, max_leaf):
+        p_first[s] = b
+        p_count[s] = n
+        return -1, -1
+    if axis >= 0:
+        m = partition_rows(lower, upper, face, b, e, axis, split_bin, cb[axis], scales[axis], nb, child_cb)
+    else:
+        m = (b + e) // 2  # no SAH split (all centroids in one point): median of the range
+        rows_box(lower, upper, b, m, child[0])
+        rows_box(lower, upper, m, e, child[1])
+        for sd in range(2):
+            for k in range(6):
+                child_cb[sd, k] = cb[k]
+    c = child_pair(s, side, b, m, e)
+    p_first[s] = c
+    p_count[s] = 0
+    for k in range(3):
+        p_lower[c, k] = child[0, k]
+        p_upper[c, k] = child[0, 3 + k]
+        p_lower[c + 1, k] = child[1, k]
+        p_upper[c + 1, k] = child[1, 3 + k]
+    return m, c
+
+
+@kernel
+def binned_subtree(lower, upper, face, slot, b, e, side, cb, p_lower, p_upper, p_first, p_count,
+                   n_bins, ct, ci, min_leaf, max_leaf):
+    """Build the whole subtree over rows ``[b, e)`` rooted at pool ``slot`` (box already written,
+    centroid bounds ``cb``)."""
+    scratch = new_scratch(n_bins)
+    child_cb = scratch[4]
     stack = new_stack(e - b)
+    stack_cb = np.empty((stack.shape[0], 6), np.float32)
     stack, sp = push(stack, 0, slot, b, e, side)
+    stack_cb[0] = cb
     while sp > 0:
         sp -= 1
         s = stack[sp, 0]
         b0 = stack[sp, 1]
         e0 = stack[sp, 2]
-        sd = stack[sp, 3]
-        n = e0 - b0
-        if defer_lo <= n <= defer_hi and s != slot:
-            tasks[n_tasks, 0] = s
-            tasks[n_tasks, 1] = b0
-            tasks[n_tasks, 2] = e0
-            tasks[n_tasks, 3] = sd
-            n_tasks += 1
-            continue
-        area = half_area(p_lower[s, 0], p_lower[s, 1], p_lower[s, 2], p_upper[s, 0], p_upper[s, 1], p_upper[s, 2])
-        axis = -1
-        split_bin = -1
-        sum_an = np.inf
-        cmin = np.float32(0)
-        scale = np.float32(0)
-        nb = 0
-        if n > 1:
-            axis, split_bin, sum_an, cmin, scale, nb = binned_node(
-                lower, upper, cen, idx, b0, e0, n_bins, bins_lo, bins_hi, bins_n, rarea, child_lo, child_hi)
-        if make_leaf(n, sum_an, area, ct, ci, max_leaf):
-            p_first[s] = b0
-            p_count[s] = n
-            continue
-        if axis >= 0:
-            m = partition_by_bin(cen, idx, b0, e0, axis, split_bin, cmin, scale, nb)
-        else:
-            m = (b0 + e0) // 2  # no SAH split (all centroids in one bin): median of the range
-        c = child_pair(s, sd, b0, m, e0)
-        p_first[s] = c
-        p_count[s] = 0
-        if axis >= 0:
-            for k in range(3):
-                p_lower[c, k] = child_lo[0, k]
-                p_upper[c, k] = child_hi[0, k]
-                p_lower[c + 1, k] = child_lo[1, k]
-                p_upper[c + 1, k] = child_hi[1, k]
-        else:
-            write_box(lower, upper, idx, b0, m, p_lower, p_upper, c)
-            write_box(lower, upper, idx, m, e0, p_lower, p_upper, c + 1)
-        stack, sp = push_children(stack, sp, c, b0, m, e0)
-    return n_tasks
+        m, c = split_node(lower, upper, face, s, b0, e0, stack[sp, 3], stack_cb[sp], p_lower, p_upper, p_first,
+                          p_count, n_bins, ct, ci, min_leaf, max_leaf, scratch, False)
+        if m >= 0:
+            stack, sp = push_children(stack, sp, c, b0, m, e0)
+            if stack_cb.shape[0] < stack.shape[0]:
+                grown = np.empty((stack.shape[0], 6), np.float32)
+                grown[:sp - 2] = stack_cb[:sp - 2]
+                stack_cb = grown
+            # push_children pushes the larger child first; its centroid bounds go with it
+            if (m - b0) >= (e0 - m):
+                stack_cb[sp - 2] = child_cb[0]
+                stack_cb[sp - 1] = child_cb[1]
+            else:
+                stack_cb[sp - 2] = child_cb[1]
+                stack_cb[sp - 1] = child_cb[0]
 
 
 @parallel_kernel
-def binned_tasks(lower, upper, cen, idx, tasks, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, max_leaf):
-    """Build every deferred subtree of ``tasks`` in parallel."""
-    dummy = np.empty((1, 4), np.int64)
+def binned_tasks(lower, upper, face, tasks, tasks_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
+                 min_leaf, max_leaf):
+    """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``; centroid bounds ``tasks_cb``) in parallel."""
     for t in prange(tasks.shape[0]):
-        binned_subtree(lower, upper, cen, idx, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3],
-                       p_lower, p_upper, p_first, p_count, n_bins, ct, ci, max_leaf, 1, 0, dummy, 0)
+        binned_subtree(lower, upper, face, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3], tasks_cb[t],
+                       p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf)
 
 
 @parallel_kernel
-def centroids(lower, upper):
-    """Twice the centroid of every reference box, ``(R, 3)`` float32."""
+def binned_level(lower, upper, face, items, items_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
+                 min_leaf, max_leaf, children, children_cb):
+    """Split every node of one level in parallel; ``children[2i], children[2i+1]`` receive the
+    children of item ``i`` (slot -1 when it became a leaf) and ``children_cb`` their centroid bounds."""
+    for t in prange(items.shape[0]):
+        scratch = new_scratch(n_bins)
+        s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
+        m, c = split_node(lower, upper, face, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count,
+                          n_bins, ct, ci, min_leaf, max_leaf, scratch, False)
+        topdown.write_children(children, t, m, c, b, e)
+        children_cb[2 * t] = scratch[4][0]
+        children_cb[2 * t + 1] = scratch[4][1]
+
+
+@parallel_kernel
+def bin_root(lower, upper, n_bins, n_chunks):
+    """Centroid bounds and bins of all rows, accumulated over ``n_chunks`` chunks in parallel and
+    merged in chunk order (the result does not depend on the thread count). Returns
+    ``(scratch, cb)`` ready for ``split_node(..., binned=True)``."""
     n = lower.shape[0]
-    cen = np.empty((n, 3), np.float32)
-    for i in prange(n):
+    nb = bins_for(n, n_bins)
+    step = (n + n_chunks - 1) // n_chunks
+    part_cb = np.empty((n_chunks, 6), np.float32)
+    for k in prange(n_chunks):
+        centroid_bounds(lower, upper, min(n, k * step), min(n, (k + 1) * step), part_cb[k])
+    cb = np.empty(6, np.float32)
+    for a in range(3):
+        cb[a] = part_cb[:, a].min()
+        cb[3 + a] = part_cb[:, 3 + a].max()
+    scratch = new_scratch(n_bins)
+    bins, bins_n, rarea, child, child_cb, scales = scratch
+    bin_scales(cb, nb, scales)
+    p_bins = np.empty((n_chunks, 3, n_bins, 6), np.float32)
+    p_n = np.empty((n_chunks, 3, n_bins), np.int64)
+    for k in prange(n_chunks):
+        clear_bins(p_bins[k], p_n[k], nb)
+        accumulate_bins(lower, upper, min(n, k * step), min(n, (k + 1) * step), cb, scales, nb, p_bins[k], p_n[k])
+    clear_bins(bins, bins_n, nb)
+    for k in range(n_chunks):
         for a in range(3):
-            cen[i, a] = lower[i, a] + upper[i, a]
-    return cen
+            for j in range(nb):
+                bins_n[a, j] += p_n[k, a, j]
+                for c in range(3):
+                    bins[a, j, c] = min(bins[a, j, c], p_bins[k, a, j, c])
+                    bins[a, j, 3 + c] = max(bins[a, j, 3 + c], p_bins[k, a, j, 3 + c])
+    return scratch, cb
 
 
 def binned_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
     """Binned SAH over ``refs`` from the root (shared by ``binned`` and ``binned_pre``)."""
     n = refs.face.shape[0]
-    ct, ci, max_leaf = float(opts.traversal_cost), float(opts.intersection_cost), int(opts.max_leaf_size)
-    with timer.phase("binning"):
-        cen = centroids(refs.lower, refs.upper)
-        idx = np.arange(n, dtype=np.int32)
-        pool = new_pool(2 * n - 1)
-        pool.lower[0] = refs.lower.min(axis=0)
-        pool.upper[0] = refs.upper.max(axis=0)
-        tasks = topdown.new_tasks(n)
-        n_tasks = binned_subtree(refs.lower, refs.upper, cen, idx, 0, 0, n, START, *pool, int(opts.n_bins),
-                                 ct, ci, max_leaf, topdown.MIN_TASK, topdown.task_threshold(n), tasks, 0)
-        if n_tasks:
-            binned_tasks(refs.lower, refs.upper, cen, idx, topdown.split_tasks(tasks, n_tasks), *pool,
-                         int(opts.n_bins), ct, ci, max_leaf)
-    with timer.phase("gather"):
-        leaf_refs = References(*gather_refs(refs.lower, refs.upper, refs.face, idx))
-    return BuildResult(pool, 0, leaf_refs, timer.phases)
+    args = (int(opts.n_bins), *opts.cost_args())
+    lower, upper, face = refs.lower.copy(), refs.upper.copy(), refs.face.copy()
+    with timer.phase("top levels"):
+        pool = topdown.root_pool(lower, upper)
+        threshold = topdown.task_threshold(n)
+        scratch, cb = bin_root(lower, upper, args[0], 64)
+        if n > threshold:
+            m, c = split_node(lower, upper, face, 0, 0, n, topdown.START, cb, *pool, *args, scratch, True)
+            items = topdown.children_items(m, c, 0, n)
+            items_cb = np.ascontiguousarray(scratch[4][: len(items)])
+        else:
+            items, items_cb = topdown.root_item(n), cb[None].copy()
+
+        def split_level(level, level_cb):
+            children = np.empty((2 * level.shape[0], 4), np.int64)
+            children_cb = np.empty((2 * level.shape[0], 6), np.float32)
+            binned_level(lower, upper, face, level, level_cb, *pool, *args, children, children_cb)
+            return children, children_cb
+
+        tasks, tasks_cb = topdown.breadth_first(items, items_cb, threshold, split_level)
+    with timer.phase("subtrees"), topdown.dynamic_schedule():
+        binned_tasks(lower, upper, face, tasks, tasks_cb, *pool, *args)
+    return BuildResult(pool, 0, References(lower, upper, face), timer.phases)
 
 
 @register_builder("binned", BinnedOptions, summary="binned SAH, 32 bins (Embree's default, the paper's BinnedSAH)",

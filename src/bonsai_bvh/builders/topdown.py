@@ -27,10 +27,6 @@ from ..kernels.jit import kernel
 START = 0
 END = 1
 
-MIN_TASK = 256
-"""Subtrees smaller than this are never deferred as parallel tasks (so there are at most R / 256)."""
-
-
 def task_threshold(n_refs: int) -> int:
     """Subtrees at most this large are deferred and built as independent parallel tasks.
 
@@ -38,11 +34,6 @@ def task_threshold(n_refs: int) -> int:
     tree) are the same whatever the number of threads.
     """
     return max(2048, n_refs // 64)
-
-
-def new_tasks(n_refs: int) -> np.ndarray:
-    """Room for every task a build over ``n_refs`` references can defer (disjoint, >= MIN_TASK each)."""
-    return np.empty((n_refs // MIN_TASK + 1, 4), np.int64)
 
 
 @kernel
@@ -89,8 +80,77 @@ def push_children(stack, sp, c, b, m, e):
     return stack, sp
 
 
-def split_tasks(tasks: np.ndarray, n_tasks: int) -> np.ndarray:
-    """The deferred tasks, largest first (so that ``prange`` balances them better)."""
-    t = tasks[:n_tasks]
-    size = t[:, 2] - t[:, 1]
-    return np.ascontiguousarray(t[np.argsort(-size, kind="stable")])
+def root_pool(lower: np.ndarray, upper: np.ndarray):
+    """A pool of ``2R - 1`` nodes whose root (slot 0) holds the box of all references."""
+    from ..layouts.binary import new_pool
+
+    pool = new_pool(2 * lower.shape[0] - 1)
+    pool.lower[0] = lower.min(axis=0)
+    pool.upper[0] = upper.max(axis=0)
+    return pool
+
+
+def root_item(n: int) -> np.ndarray:
+    """The work item of the root over ``n`` references."""
+    return np.array([[0, 0, n, START]], np.int64)
+
+
+def children_items(m: int, c: int, b: int, e: int) -> np.ndarray:
+    """The work items of the two children at ``(c, c + 1)`` of a node over ``[b, e)`` split at ``m``
+    (none when the node became a leaf, ``m < 0``)."""
+    if m < 0:
+        return np.zeros((0, 4), np.int64)
+    return np.array([[c, b, m, END], [c + 1, m, e, START]], np.int64)
+
+
+@kernel
+def write_children(children, t, m, c, b, e):
+    """Rows ``2t, 2t + 1`` of ``children``: the two children of a level item split at ``m`` (pair at
+    ``c``), or slot -1 in both when the item became a leaf (``m < 0``)."""
+    if m < 0:
+        children[2 * t, 0] = -1
+        children[2 * t + 1, 0] = -1
+        return
+    children[2 * t, 0] = c
+    children[2 * t, 1] = b
+    children[2 * t, 2] = m
+    children[2 * t, 3] = END
+    children[2 * t + 1, 0] = c + 1
+    children[2 * t + 1, 1] = m
+    children[2 * t + 1, 2] = e
+    children[2 * t + 1, 3] = START
+
+
+def breadth_first(items: np.ndarray, aux: np.ndarray, threshold: int, split_level):
+    """Split the top of the tree level by level; return the subtrees left for parallel tasks.
+
+    ``items`` are rows ``(slot, b, e, side)``, ``aux`` one row of per-item floats each (a
+    builder's own data, e.g. centroid bounds; may have 0 columns). ``split_level(level, aux)``
+    splits every item of a level (a parallel kernel over the level's nodes) and returns their
+    children ``(2k, 4)`` and the children's aux rows, slot -1 for an item that became a leaf.
+    Items of at most ``threshold`` references are not split here but returned with their aux rows,
+    largest first (the dynamically scheduled ``prange`` over them then ends with the small ones).
+    """
+    tasks, tasks_aux = [], []
+    level, level_aux = items, aux
+    while level.shape[0]:
+        small = (level[:, 2] - level[:, 1]) <= threshold
+        tasks.append(level[small])
+        tasks_aux.append(level_aux[small])
+        if small.all():
+            break
+        children, children_aux = split_level(np.ascontiguousarray(level[~small]),
+                                             np.ascontiguousarray(level_aux[~small]))
+        keep = children[:, 0] >= 0
+        level, level_aux = children[keep], children_aux[keep]
+    t = np.concatenate(tasks)
+    ta = np.concatenate(tasks_aux)
+    order = np.argsort(-(t[:, 2] - t[:, 1]), kind="stable")
+    return np.ascontiguousarray(t[order]), np.ascontiguousarray(ta[order])
+
+
+def dynamic_schedule():
+    """Context in which ``prange`` hands out iterations one at a time (tasks differ in size)."""
+    import numba
+
+    return numba.parallel_chunksize(1)

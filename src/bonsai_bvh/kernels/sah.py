@@ -9,7 +9,10 @@ A builder that has found a split of a node with box area ``A`` into two children
     split cost  C_t + C_i * sum_an / A
 
 and makes a leaf when the leaf is not dearer and ``N <= max_leaf_size`` (a split is forced above
-that). Areas are half areas everywhere; the ratio does not depend on the factor 2.
+that). Nodes of at most ``min_leaf_size`` references become leaves without evaluating any split
+(Embree's ``minLeafSize``): the smallest nodes are the most numerous, and their split search is
+the fixed per-node cost that dominates a build's bottom levels. Areas are half areas everywhere;
+the ratio does not depend on the factor 2.
 """
 
 from __future__ import annotations
@@ -31,6 +34,12 @@ def split_cost(sum_an, area, ct, ci):
 def leaf_cost(n, ci):
     """Expected cost of a leaf holding ``n`` references (relative to the node)."""
     return ci * n
+
+
+@kernel
+def small_leaf(n, min_leaf_size):
+    """``True`` when a node of ``n`` references is a leaf without any split search."""
+    return n <= max(1, min_leaf_size)
 
 
 @kernel
