@@ -101,6 +101,34 @@ def brute_force_closest(vertices, faces, origins, directions, t_min=0.0, t_max=n
     return out_t, out_f, out_u, out_v
 
 
+def assert_hits_match(hits, ref, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, exact=True):
+    """Compare BVH hits with ``brute_force_closest``'s ``ref = (t, face, u, v)``.
+
+    ``exact``: face, t, u, v bit-for-bit equal. Otherwise (for coplanar stacks of triangles hit at
+    grazing angles, where several faces' hits lie within float error of each other, so the visiting
+    order may pick another) hit/miss must agree everywhere, and where the face differs the face
+    returned must itself be hit, at the ``t`` returned, within 1e-5 of the scene size of the best.
+    """
+    rt, rf = ref[0], ref[1]
+    if exact:
+        np.testing.assert_array_equal(hits.face, rf)
+        np.testing.assert_array_equal(hits.t, rt)
+        np.testing.assert_array_equal(hits.u, ref[2])
+        np.testing.assert_array_equal(hits.v, ref[3])
+        return
+    np.testing.assert_array_equal(hits.face >= 0, rf >= 0)
+    scale = float(np.abs(vertices).max()) + float(np.abs(origins).max())
+    tri = np.ascontiguousarray(vertices[faces], dtype=np.float32)
+    for i in np.flatnonzero(hits.face != rf):
+        ok, t, _, _ = watertight_all(tri[hits.face[i]:hits.face[i] + 1], origins[i], directions[i],
+                                     np.float32(np.broadcast_to(t_min, len(origins))[i]),
+                                     np.float32(np.broadcast_to(t_max, len(origins))[i]))
+        assert ok[0] and t[0] == hits.t[i], f"ray {i}: face {hits.face[i]} is not hit at t={hits.t[i]}"
+        dn = float(np.linalg.norm(directions[i]))
+        assert abs(float(hits.t[i]) - float(rt[i])) * dn <= 1e-5 * scale, (
+            f"ray {i}: t={hits.t[i]} (face {hits.face[i]}) against the best t={rt[i]} (face {rf[i]})")
+
+
 def brute_force_any(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
     """Whether each ray hits any triangle in ``[t_min, t_max]``."""
     t, f, _, _ = brute_force_closest(vertices, faces, origins, directions, t_min, t_max)

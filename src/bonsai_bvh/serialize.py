@@ -90,6 +90,8 @@ def load_bvh(cls, path):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
+    if not zipfile.is_zipfile(path):
+        raise _fail(path, "not an .npz (zip) archive")
     try:
         with np.load(path, allow_pickle=False) as z:
             names = set(z.files)
@@ -97,9 +99,9 @@ def load_bvh(cls, path):
             if missing:
                 raise _fail(path, f"missing arrays {sorted(missing)}")
             raw = {name: z[name] for name in ["meta", *_ARRAYS]}
-    except ValueError:
-        raise
-    except (OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        if "not a valid bonsai-bvh file" in str(exc):
+            raise
         raise _fail(path, f"{type(exc).__name__}: {exc}") from None
     try:
         meta = json.loads(bytes(raw.pop("meta").astype(np.uint8)).decode("utf-8"))

@@ -24,8 +24,6 @@ from ..kernels.jit import kernel, parallel_kernel
 
 F1 = np.float32(1.0)
 F0 = np.float32(0.0)
-TINY = np.float32(1e-30)
-"""Replaces a zero direction component, so that ``1/d`` is finite and ``0 * inv`` never gives NaN."""
 
 
 @kernel
@@ -40,16 +38,15 @@ def pick(x, y, z, k):
 
 @kernel
 def ray_setup(dx, dy, dz):
-    """Per-ray constants: safe inverse direction and the watertight shear.
+    """Per-ray constants: inverse direction and the watertight shear.
 
-    Returns ``(ix, iy, iz, kx, ky, kz, sx, sy, sz)``.
+    Returns ``(ix, iy, iz, kx, ky, kz, sx, sy, sz)``. A zero direction component gives an infinite
+    inverse; the slab test (``wide.py``) ignores the NaN that ``0 * inf`` gives for a ray lying in a
+    box's face plane, so such a ray counts as inside that slab (closed boxes).
     """
-    ex = dx if dx != F0 else (TINY if not np.signbit(dx) else -TINY)
-    ey = dy if dy != F0 else (TINY if not np.signbit(dy) else -TINY)
-    ez = dz if dz != F0 else (TINY if not np.signbit(dz) else -TINY)
-    ix = F1 / ex
-    iy = F1 / ey
-    iz = F1 / ez
+    ix = F1 / dx
+    iy = F1 / dy
+    iz = F1 / dz
     ax = abs(dx)
     ay = abs(dy)
     az = abs(dz)

@@ -4,9 +4,9 @@ Three layers (the stumpy pattern): ``closest_one`` / ``any_one`` trace one ray (
 from tests), ``closest_batch`` / ``any_batch`` run them over blocks of rays with ``prange``, and
 ``traversal/__init__.py`` validates, chunks and reports progress from Python.
 
-Per ray: precomputed safe inverse direction and watertight shear (``triangle.ray_setup``); a
-slab test per child that is conservative against float rounding (the far distance is scaled by
-``1 + 2 gamma(3)``, Ize 2013, so a box whose face a hit lies on is not missed); hit children
+Per ray: precomputed inverse direction and watertight shear (``triangle.ray_setup``); a slab
+test per child (``slab``) that is conservative against float rounding and treats boxes as closed,
+also for rays parallel to a face and lying in its plane; hit children
 sorted near to far and pushed far-first, so the nearest is visited first (ordered traversal);
 an entry popped farther than the best hit so far is skipped. The stack lives in arrays allocated
 once per block of rays and sized from the tree depth, so it cannot overflow.
@@ -28,6 +28,30 @@ MARGIN = np.float32(1.0 + 2.0**-16)
 """Boxes are culled only when they start beyond ``best_t * MARGIN``: a hit on a box face may be
 computed an ulp or two nearer than the box entry, and a near-tie must still be looked at."""
 F0 = np.float32(0.0)
+
+
+@kernel
+def slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_lo, t_hi):
+    """Entry and exit distance of the ray in child box ``c`` of ``node``, clipped to ``[t_lo, t_hi]``
+    (a miss when entry > exit). Each axis tightens the interval with ``a if a > t0 else t0``, which
+    ignores a NaN (a ray lying in the box's face plane: ``0 * inf``), so such a ray is inside the
+    slab. The exit is widened by ``1 + 2 gamma(3)`` against rounding (Ize 2013)."""
+    t0 = t_lo
+    t1 = np.float32(np.inf)
+    a = (bounds[node, nx, c] - ox) * ix
+    t0 = a if a > t0 else t0
+    a = (bounds[node, ny, c] - oy) * iy
+    t0 = a if a > t0 else t0
+    a = (bounds[node, nz, c] - oz) * iz
+    t0 = a if a > t0 else t0
+    a = (bounds[node, fx, c] - ox) * ix
+    t1 = a if a < t1 else t1
+    a = (bounds[node, fy, c] - oy) * iy
+    t1 = a if a < t1 else t1
+    a = (bounds[node, fz, c] - oz) * iz
+    t1 = a if a < t1 else t1
+    t1 = t1 * ROBUST
+    return t0, (t1 if t1 < t_hi else t_hi)
 
 
 def stack_size(depth: int, width: int) -> int:
@@ -85,14 +109,7 @@ def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_m
         visits += 1
         nh = 0
         for c in range(width):
-            t0 = (bounds[node, nx, c] - ox) * ix
-            t1 = (bounds[node, fx, c] - ox) * ix
-            t0 = max(t0, (bounds[node, ny, c] - oy) * iy)
-            t1 = min(t1, (bounds[node, fy, c] - oy) * iy)
-            t0 = max(t0, (bounds[node, nz, c] - oz) * iz)
-            t1 = min(t1, (bounds[node, fz, c] - oz) * iz)
-            t0 = max(t0, t_min)
-            t1 = min(t1 * ROBUST, cull)
+            t0, t1 = slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_min, cull)
             if t0 <= t1:
                 # insertion into the hit list, sorted by entry distance (near first)
                 j = nh
@@ -147,14 +164,7 @@ def any_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, st_
         node = st_node[sp]
         visits += 1
         for c in range(width):
-            t0 = (bounds[node, nx, c] - ox) * ix
-            t1 = (bounds[node, fx, c] - ox) * ix
-            t0 = max(t0, (bounds[node, ny, c] - oy) * iy)
-            t1 = min(t1, (bounds[node, fy, c] - oy) * iy)
-            t0 = max(t0, (bounds[node, nz, c] - oz) * iz)
-            t1 = min(t1, (bounds[node, fz, c] - oz) * iz)
-            t0 = max(t0, t_min)
-            t1 = min(t1 * ROBUST, t_max)
+            t0, t1 = slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_min, t_max)
             if t0 <= t1:
                 st_node[sp] = child[node, c]
                 st_cnt[sp] = count[node, c]

@@ -1,0 +1,271 @@
+"""The ``bonsai-bvh`` command line: ``demo``, ``info``, ``build``, ``render``, ``methods``.
+
+It calls the public API only. A ``MESH`` argument is a file ``load_mesh`` reads (.obj .ply .stl
+.off .glb .gltf, optionally .gz, or an instance .json) or the word ``demo`` for the built-in scene.
+Builder options are given as ``-O name=value`` and checked against the method like ``build``'s
+keyword arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _load(mesh_arg: str):
+    from . import scenes
+    from .io import load_mesh
+
+    if mesh_arg == "demo":
+        return scenes.demo()
+    return load_mesh(mesh_arg)
+
+
+def _parse_value(text: str):
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _options(pairs) -> dict:
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise SystemExit(f"error: option {p!r} must look like name=value")
+        k, v = p.split("=", 1)
+        out[k.strip()] = _parse_value(v.strip())
+    return out
+
+
+def _build(mesh, method, opts, threads, progress):
+    from .api import build
+
+    if threads is not None:
+        opts = dict(opts, n_threads=threads)
+    return build(mesh.vertices, mesh.faces, method=method, progress=progress, **opts)
+
+
+def _median_build(mesh, method, opts, threads, repeats):
+    bvh = None
+    times = []
+    for _ in range(repeats):
+        bvh = _build(mesh, method, opts, threads, None)
+        times.append(bvh.build_seconds)
+    return bvh, float(np.median(times))
+
+
+def _rate(fn, n_rays, repeats=3):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return n_rays / float(np.median(times)) / 1e6
+
+
+def cmd_methods(args) -> int:
+    from .api import method_options, methods
+    from .registry import get_builder
+
+    for m in methods():
+        spec = get_builder(m)
+        print(f"{m}: {spec.summary}\n    ({spec.reference})")
+        for name, default, doc in method_options(m).describe():
+            print(f"    {name} = {default!r}: {doc}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    mesh = _load(args.mesh)
+    v, f = mesh.vertices, mesh.faces
+    tri = v[f].astype(np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    lo, hi = mesh.bounds()
+    nz = area[area > 0]
+    info = {"mesh": mesh.name or args.mesh, "vertices": int(len(v)), "triangles": int(len(f)),
+            "bounds": [lo.tolist(), hi.tolist()], "degenerate_triangles": int((area == 0).sum()),
+            "total_area": float(area.sum()),
+            "area_p99_over_p1": float(np.percentile(nz, 99) / np.percentile(nz, 1)) if nz.size else None,
+            "largest_triangle_share": float(area.max() / area.sum()) if area.sum() > 0 else None}
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        for k, val in info.items():
+            print(f"{k:>24}: {val}")
+    return 0
+
+
+def cmd_build(args) -> int:
+    from .progress import Progress, prepare_kernels
+
+    mesh = _load(args.mesh)
+    if not args.quiet:
+        prepare_kernels([args.method])
+    progress = Progress(enabled=not args.quiet)
+    bvh = _build(mesh, args.method, _options(args.option), args.threads, progress)
+    progress.close()
+    st = bvh.stats()
+    if args.save:
+        path = bvh.save(args.save)
+        st["saved"] = str(path)
+    if args.json:
+        print(json.dumps(st, indent=2))
+    else:
+        for k, val in st.items():
+            if isinstance(val, dict):
+                val = ", ".join(f"{a}={b:.4g}" if isinstance(b, float) else f"{a}={b}" for a, b in val.items())
+            elif isinstance(val, float):
+                val = f"{val:.6g}"
+            print(f"{k:>24}: {val}")
+    return 0
+
+
+def _camera_for(mesh, size):
+    from .rays import frame_scene
+
+    lo, hi = mesh.bounds()
+    return frame_scene(lo, hi, size[0], size[1])
+
+
+def _size(text: str):
+    try:
+        if "x" in text:
+            w, h = text.lower().split("x")
+            return int(w), int(h)
+        return int(text), int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 1024 or 1024x768, got {text!r}") from None
+
+
+def cmd_render(args) -> int:
+    from .progress import Progress, prepare_kernels
+    from .render import render, write_png
+
+    mesh = _load(args.mesh)
+    prepare_kernels([args.method])
+    progress = Progress()
+    bvh = _build(mesh, args.method, _options(args.option), args.threads, progress)
+    progress.close()
+    img = render(bvh, _camera_for(mesh, args.size), mode=args.mode, width=args.width)
+    path = write_png(args.output, img)
+    print(f"wrote {path} ({args.mode}, {img.shape[1]}x{img.shape[0]}, {bvh.method})")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from . import scenes
+    from .api import methods
+    from .progress import prepare_kernels
+    from .rays import secondary_rays
+    from .render import render, write_png
+
+    chosen = args.methods.split(",") if args.methods else methods()
+    mesh = scenes.demo(detail=args.detail)
+    print(f"bonsai-bvh demo: built-in scene, {mesh.n_triangles:,} triangles "
+          f"(ground, buildings, a dense knot, a hill, long thin wires)")
+    prepare_kernels(chosen)
+    cam = _camera_for(mesh, args.size)
+    o, d = cam.rays()
+    rows = []
+    best = None
+    for m in chosen:
+        bvh, ms = _median_build(mesh, m, {}, args.threads, args.repeats)
+        st = bvh.stats()
+        hits = bvh.intersect(o, d)
+        prim = _rate(lambda: bvh.intersect(o, d), len(o))
+        so, sd, _ = secondary_rays(bvh.vertices, bvh.faces, o, d, hits, np.random.default_rng(1),
+                                   offset=1e-4 * float(np.linalg.norm(np.subtract(*mesh.bounds()[::-1]))))
+        ao = _rate(lambda: bvh.occluded(so, sd, t_max=10.0), len(so)) if len(so) else float("nan")
+        rows.append((m, ms * 1e3, st["sah"], st["references_per_triangle"], st["nodes"], st["depth"], prim, ao))
+        if best is None or prim > best[1]:
+            best = (bvh, prim)
+    print(f"\n{'method':>10} {'build ms':>9} {'SAH':>8} {'refs/tri':>8} {'nodes':>9} {'depth':>5} "
+          f"{'primary Mrays/s':>15} {'AO Mrays/s':>10}")
+    for m, ms, sah, rpt, nodes, depth, prim, ao in rows:
+        print(f"{m:>10} {ms:9.1f} {sah:8.2f} {rpt:8.3f} {nodes:9,d} {depth:5d} {prim:15.2f} {ao:10.2f}")
+    threads = args.threads or __import__("numba").get_num_threads()
+    print(f"({cam.width}x{cam.height} primary rays; AO rays from the primary hits, length 10; "
+          f"{threads} threads; build time: median of {args.repeats})")
+    out = Path(args.out)
+    shaded = write_png(out / "demo_shaded.png", render(best[0], cam, "shaded"))
+    heat = write_png(out / "demo_heat.png", render(best[0], cam, "heat"))
+    print(f"\nwrote {shaded} and {heat} (traversal cost, {best[0].method})")
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = argparse.ArgumentParser(prog="bonsai-bvh", description="Build BVHs over triangle meshes and trace rays "
+                                "through them (Bonsai, BonsaiS, SBVH, sweep and binned SAH).")
+    p.add_argument("--version", action="version", version=f"bonsai-bvh {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def mesh_args(sp, method=True):
+        sp.add_argument("mesh", help="mesh file, or 'demo' for the built-in scene")
+        if method:
+            sp.add_argument("--method", "-m", default="binned", help="builder (see 'bonsai-bvh methods')")
+            sp.add_argument("--option", "-O", action="append", metavar="NAME=VALUE", help="builder option")
+            sp.add_argument("--threads", "-t", type=int, default=None, help="threads (default: all cores)")
+
+    sp = sub.add_parser("demo", help="the main job: build the built-in scene with every method, compare, render")
+    sp.add_argument("--methods", help="comma-separated methods (default: all)")
+    sp.add_argument("--size", type=_size, default=(512, 512), help="image size (default 512)")
+    sp.add_argument("--detail", type=float, default=1.0, help="scene detail (1 = about 171K triangles)")
+    sp.add_argument("--repeats", type=int, default=3, help="builds per method (median reported)")
+    sp.add_argument("--threads", "-t", type=int, default=None)
+    sp.add_argument("--out", default="bonsai-demo", help="folder for the images (default ./bonsai-demo)")
+    sp.set_defaults(func=cmd_demo)
+
+    sp = sub.add_parser("info", help="mesh statistics")
+    mesh_args(sp, method=False)
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=cmd_info)
+
+    sp = sub.add_parser("build", help="build a BVH and print its statistics")
+    mesh_args(sp)
+    sp.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    sp.add_argument("--save", help="also save the BVH to this .npz file")
+    sp.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    sp.set_defaults(func=cmd_build)
+
+    sp = sub.add_parser("render", help="render the mesh to a PNG")
+    mesh_args(sp)
+    sp.add_argument("-o", "--output", required=True, help="output .png")
+    sp.add_argument("--mode", choices=("shaded", "depth", "heat"), default="shaded")
+    sp.add_argument("--size", type=_size, default=(1024, 1024))
+    sp.add_argument("--width", type=int, choices=(2, 4, 8), default=4, help="BVH width traced")
+    sp.set_defaults(func=cmd_render)
+
+    sp = sub.add_parser("methods", help="list the builders and their options")
+    sp.set_defaults(func=cmd_methods)
+    return p
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"bonsai-bvh: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("bonsai-bvh: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
