@@ -31,5 +31,11 @@ def parallel_kernel(fn=None, **extra):
 
 
 def inline(fn):
-    """A tiny helper inlined into its callers."""
+    """A helper inlined into its callers at the Numba IR level.
+
+    Needed for what a ``prange`` body calls per item: the body of a parallel loop is compiled as a
+    separate function, and plain ``@njit`` callees are then reached through a real call (every
+    array argument passed as a struct of seven words), which LLVM cannot inline. Inlining the ray
+    traversal into its batch driver made it several times faster per ray.
+    """
     return njit(**JIT, inline="always")(fn)

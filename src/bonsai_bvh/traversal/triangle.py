@@ -20,13 +20,13 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.jit import inline, kernel, parallel_kernel
 
 F1 = np.float32(1.0)
 F0 = np.float32(0.0)
 
 
-@kernel
+@inline
 def pick(x, y, z, k):
     """Component ``k`` of ``(x, y, z)``."""
     if k == 0:
@@ -36,7 +36,7 @@ def pick(x, y, z, k):
     return z
 
 
-@kernel
+@inline
 def ray_setup(dx, dy, dz):
     """Per-ray constants: inverse direction and the watertight shear.
 
@@ -74,7 +74,7 @@ def ray_setup(dx, dy, dz):
     return ix, iy, iz, kx, ky, kz, sx, sy, sz
 
 
-@kernel
+@inline
 def watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
     """Intersect the ray with triangle row ``r`` of ``tri`` ((R, 9) float32).
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.jit import inline, kernel, parallel_kernel
 from .triangle import ray_setup, watertight
 
 ROBUST = np.float32(1.0 + 2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
@@ -30,7 +30,7 @@ computed an ulp or two nearer than the box entry, and a near-tie must still be l
 F0 = np.float32(0.0)
 
 
-@kernel
+@inline
 def slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_lo, t_hi):
     """Entry and exit distance of the ray in child box ``c`` of ``node``, clipped to ``[t_lo, t_hi]``
     (a miss when entry > exit). Each axis tightens the interval with ``a if a > t0 else t0``, which
@@ -59,9 +59,9 @@ def stack_size(depth: int, width: int) -> int:
     return depth * width + 2
 
 
-@kernel
+@inline
 def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_min, t_max,
-                st_node, st_cnt, st_t, hit_d, hit_c, hit_n):
+                st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0, e1):
     """Closest hit of one ray. Returns ``(t, face, u, v, node_visits, triangle_tests)``;
     ``face = -1`` and ``t = inf`` for a miss. ``st_*`` is the stack (``stack_size`` entries) and
     ``hit_*`` scratch for the children of one node (``W`` entries), allocated by the caller."""
@@ -108,9 +108,12 @@ def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_m
         node = st_node[sp]
         visits += 1
         nh = 0
+        # all the slab tests first, in a loop over contiguous rows that the compiler can vectorise
         for c in range(width):
-            t0, t1 = slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_min, cull)
-            if t0 <= t1:
+            e0[c], e1[c] = slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_min, cull)
+        for c in range(width):
+            t0 = e0[c]
+            if t0 <= e1[c]:
                 # insertion into the hit list, sorted by entry distance (near first)
                 j = nh
                 while j > 0 and hit_d[j - 1] > t0:
@@ -133,7 +136,7 @@ def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_m
     return best_t, best_f, best_u, best_v, visits, tests
 
 
-@kernel
+@inline
 def any_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt):
     """Whether the ray hits any triangle with ``t_min <= t <= t_max``.
     Returns ``(hit, node_visits, triangle_tests)``."""
@@ -187,10 +190,12 @@ def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
         hit_d = np.empty(child.shape[1], np.float32)
         hit_c = np.empty(child.shape[1], np.int32)
         hit_n = np.empty(child.shape[1], np.int32)
+        e0 = np.empty(child.shape[1], np.float32)
+        e1 = np.empty(child.shape[1], np.float32)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
                                                org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
-                                               t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n)
+                                               t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0, e1)
             out_t[i] = t
             out_face[i] = f
             out_u[i] = u
