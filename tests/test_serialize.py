@@ -89,7 +89,7 @@ def test_bit_flips_are_detected(saved, tmp_path):
     (lambda a: a.update(node_first=np.where(a["node_count"] == 0, 10**6, a["node_first"]).astype(np.int32)),
      "children are out of range"),
     (lambda a: a.update(node_first=np.where(a["node_count"] == 0, 0, a["node_first"]).astype(np.int32)),
-     "children are out of range or not after it"),
+     "children are out of range"),
     (lambda a: a.update(node_count=np.where(a["node_count"] > 0, 10**6, a["node_count"]).astype(np.int32)),
      "leaf's references are out of range"),
     (lambda a: a.update(prim_ids=(a["prim_ids"] + 10**6).astype(np.int32)), "face out of range"),
@@ -117,8 +117,8 @@ def test_shared_child_is_rejected(saved, tmp_path):
     _, path = saved
     a = _arrays(path)
     first, count = a["node_first"].copy(), a["node_count"]
-    assert count[1] == 0 and count[2] == 0 and first[1] > 2  # the root's children are inner nodes
-    first[2] = first[1]  # node 2 now claims node 1's children: still "after it", but shared
+    i, j = np.flatnonzero(count == 0)[1:3]
+    first[j] = first[i]  # node j now claims node i's children: every index in range, but shared
     a["node_first"] = first
     bad = tmp_path / "dag.npz"
     _write(bad, a)

@@ -3,7 +3,7 @@
 The archive holds the mesh, the binary nodes, the leaf references and a JSON metadata record
 (format version, method, options, build report, and a SHA-256 digest of every array). ``load``
 trusts nothing in the file: it checks the version, the digest, every array's dtype and shape,
-every index range and that the nodes form one tree whose children follow their parent, before
+every index range and that the nodes form one tree (one parent per node, all reachable), before
 any compiled kernel sees the arrays; the tree depth is recomputed rather than read. A damaged,
 foreign or hostile file therefore raises ``ValueError`` and never crashes a kernel.
 """
@@ -148,11 +148,10 @@ def _check_structure(path, a) -> int:
         raise _fail(path, "reference names a face out of range")
     if count.min() < 0:
         raise _fail(path, "negative leaf count")
-    idx = np.arange(n, dtype=np.int64)
     inner = count == 0
     fi = first.astype(np.int64)
-    if (inner & ((fi <= idx) | (fi + 1 >= n))).any():
-        raise _fail(path, "an inner node's children are out of range or not after it")
+    if (inner & ((fi < 1) | (fi + 1 >= n))).any():
+        raise _fail(path, "an inner node's children are out of range")
     leaf = ~inner
     if (leaf & ((fi < 0) | (fi + count.astype(np.int64) > r))).any():
         raise _fail(path, "a leaf's references are out of range")
@@ -161,11 +160,14 @@ def _check_structure(path, a) -> int:
     np.add.at(parents, fi[inner] + 1, 1)
     if parents[0] != 0 or (parents[1:] != 1).any():
         raise _fail(path, "the nodes do not form one tree")
-    # a tree (each node has one parent, children after parents): walk it level by level for the depth
-    depth = 0
+    # one parent each: walk level by level from the root; all N reached means a tree (no cycle)
+    depth = seen = 0
     frontier = np.zeros(1, np.int64)
-    while frontier.size:
+    while frontier.size and depth <= n:
         depth += 1
+        seen += frontier.size
         c = fi[frontier[inner[frontier]]]
         frontier = np.concatenate([c, c + 1])
+    if seen != n:
+        raise _fail(path, "the nodes do not form one tree")
     return depth

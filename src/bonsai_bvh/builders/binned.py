@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.aabb import half_area
+from ..kernels.aabb import half_area, half_area32
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.sah import make_leaf, small_leaf
 from ..options import BinnedOptions
@@ -41,9 +41,9 @@ INF32 = np.float32(np.inf)
 @kernel
 def new_scratch(n_bins):
     """Scratch of one worker: bin boxes ``(3, n_bins, 6)`` float32 (lower xyz, upper xyz), bin
-    counts ``(3, n_bins)``, suffix areas ``(n_bins,)``, child boxes ``(2, 6)`` and child centroid
+    counts ``(3, n_bins)``, suffix costs ``(3, n_bins)``, child boxes ``(2, 6)`` and child centroid
     bounds ``(2, 6)`` (lower xyz, upper xyz), bin scales ``(3,)``."""
-    return (np.empty((3, n_bins, 6), np.float32), np.empty((3, n_bins), np.int64), np.empty(n_bins, np.float64),
+    return (np.empty((3, n_bins, 6), np.float32), np.empty((3, n_bins), np.int64), np.empty((3, n_bins), np.float32),
             np.empty((2, 6), np.float32), np.empty((2, 6), np.float32), np.empty(3, np.float32))
 
 
@@ -137,15 +137,16 @@ def accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
 @kernel
 def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
     """Cheapest bin boundary over the three axes. Returns ``(axis, split_bin, sum_an)``, axis -1
-    when no boundary leaves both sides non-empty. ``child[0], child[1]`` receive the child boxes."""
-    best = np.inf
-    best_axis = -1
-    best_bin = -1
+    when no boundary leaves both sides non-empty. ``child[0], child[1]`` receive the child boxes.
+
+    Areas and costs are float32 and the loops branch-free (the near-leaf nodes are many, and this
+    sweep is most of their cost); ``rarea`` (``(3, n_bins)`` float32 scratch) holds the suffix
+    costs ``A_R N_R``.
+    """
     for a in range(3):
-        if scales[a] == 0:
-            continue
         lx = ly = lz = INF32
         ux = uy = uz = -INF32
+        cnt = 0
         for j in range(nb - 1, 0, -1):
             bb = bins[a, j]
             lx = min(lx, bb[0])
@@ -154,7 +155,14 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
             ux = max(ux, bb[3])
             uy = max(uy, bb[4])
             uz = max(uz, bb[5])
-            rarea[j] = half_area(lx, ly, lz, ux, uy, uz)
+            cnt += bins_n[a, j]
+            rarea[a, j] = half_area32(lx, ly, lz, ux, uy, uz) * np.float32(cnt)
+    best = INF32
+    best_axis = -1
+    best_bin = -1
+    for a in range(3):
+        if scales[a] == 0:
+            continue
         lx = ly = lz = INF32
         ux = uy = uz = -INF32
         nl = 0
@@ -167,10 +175,8 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
             uy = max(uy, bb[4])
             uz = max(uz, bb[5])
             nl += bins_n[a, j]
-            if nl == 0 or nl == n:
-                continue
-            cost = half_area(lx, ly, lz, ux, uy, uz) * nl + rarea[j + 1] * (n - nl)
-            if cost < best:
+            cost = half_area32(lx, ly, lz, ux, uy, uz) * np.float32(nl) + rarea[a, j + 1]
+            if 0 < nl < n and cost < best:
                 best = cost
                 best_axis = a
                 best_bin = j + 1
@@ -185,7 +191,7 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
             for c in range(3):
                 child[sd, c] = min(child[sd, c], bb[c])
                 child[sd, 3 + c] = max(child[sd, 3 + c], bb[3 + c])
-    return best_axis, best_bin, best
+    return best_axis, best_bin, np.float64(best)
 
 
 @kernel
@@ -306,9 +312,9 @@ def binned_subtree(lower, upper, face, slot, b, e, side, cb, p_lower, p_upper, p
     centroid bounds ``cb``)."""
     scratch = new_scratch(n_bins)
     child_cb = scratch[4]
-    stack = new_stack(e - b)
+    stack = new_stack()
     stack_cb = np.empty((stack.shape[0], 6), np.float32)
-    stack, sp = push(stack, 0, slot, b, e, side)
+    sp = push(stack, 0, slot, b, e, side)
     stack_cb[0] = cb
     while sp > 0:
         sp -= 1
@@ -318,11 +324,7 @@ def binned_subtree(lower, upper, face, slot, b, e, side, cb, p_lower, p_upper, p
         m, c = split_node(lower, upper, face, s, b0, e0, stack[sp, 3], stack_cb[sp], p_lower, p_upper, p_first,
                           p_count, n_bins, ct, ci, min_leaf, max_leaf, scratch, False)
         if m >= 0:
-            stack, sp = push_children(stack, sp, c, b0, m, e0)
-            if stack_cb.shape[0] < stack.shape[0]:
-                grown = np.empty((stack.shape[0], 6), np.float32)
-                grown[:sp - 2] = stack_cb[:sp - 2]
-                stack_cb = grown
+            sp = push_children(stack, sp, c, b0, m, e0)
             # push_children pushes the larger child first; its centroid bounds go with it
             if (m - b0) >= (e0 - m):
                 stack_cb[sp - 2] = child_cb[0]
@@ -394,7 +396,7 @@ def binned_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
     """Binned SAH over ``refs`` from the root (shared by ``binned`` and ``binned_pre``)."""
     n = refs.face.shape[0]
     args = (int(opts.n_bins), *opts.cost_args())
-    lower, upper, face = refs.lower.copy(), refs.upper.copy(), refs.face.copy()
+    lower, upper, face = refs  # reordered in place (the build owns them)
     with timer.phase("top levels"):
         pool = topdown.root_pool(lower, upper)
         threshold = topdown.task_threshold(n)

@@ -2,7 +2,8 @@
 
 A builder is ``fn(refs, geometry, options, progress) -> BuildResult``:
 
-* ``refs`` are the references of DESIGN.md section 2: one box and face id per face;
+* ``refs`` are the references of DESIGN.md section 2: one box and face id per face; the arrays
+  belong to the build, and a builder may reorder them in place and return them;
 * ``geometry`` is the triangle mesh, which only the splitting builders look at;
 * ``progress(stage, fraction)`` is called between kernel phases (never from inside a kernel);
 * the result holds a node pool with its root, the references the leaves point into, the seconds
@@ -71,8 +72,3 @@ class PhaseTimer:
         finally:
             self.phases[name] = self.phases.get(name, 0.0) + time.perf_counter() - t0
             self.progress(name, 1.0)
-
-
-def root_box(refs: References) -> tuple[np.ndarray, np.ndarray]:
-    """Union box of all references, as two ``(3,)`` float32 arrays."""
-    return refs.lower.min(axis=0), refs.upper.max(axis=0)

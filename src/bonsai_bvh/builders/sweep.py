@@ -203,8 +203,8 @@ def sweep_subtree(lower, upper, orders, slot, b, e, side, p_lower, p_upper, p_fi
     ``flag`` (indexed by reference) and ``areas[b:e]``, ``tmp[b:e]`` are scratch; subtrees over
     disjoint ranges may be built concurrently.
     """
-    stack = new_stack(e - b)
-    stack, sp = push(stack, 0, slot, b, e, side)
+    stack = new_stack()
+    sp = push(stack, 0, slot, b, e, side)
     while sp > 0:
         sp -= 1
         s = stack[sp, 0]
@@ -213,7 +213,7 @@ def sweep_subtree(lower, upper, orders, slot, b, e, side, p_lower, p_upper, p_fi
         m, c = split_node(lower, upper, orders, s, b0, e0, stack[sp, 3], p_lower, p_upper, p_first, p_count,
                           areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
         if m >= 0:
-            stack, sp = push_children(stack, sp, c, b0, m, e0)
+            sp = push_children(stack, sp, c, b0, m, e0)
 
 
 @parallel_kernel

@@ -13,8 +13,8 @@ Every node's index follows from its parent's alone, so parallel tasks write disj
 ``2R - 1`` pool with no counter and no lock, and the layout does not depend on which thread built
 what. Holes left by leaves are squeezed out by ``layouts.binary.compact``.
 
-**Work items** are rows ``(slot, begin, end, side)`` of an int64 stack; the larger child is pushed
-first so that the smaller is built first and the stack stays within ``log2(n) + 1`` items
+**Work items** are rows ``(slot, begin, end, side)`` of a fixed int64 stack; the larger child is
+pushed first so that the smaller is built first and the stack stays within ``log2(n) + 2`` items
 (madmann91/bvh ``top_down_sah_builder.h``).
 """
 
@@ -45,48 +45,46 @@ def child_pair(slot, side, b, m, e):
     return slot + 2 * (m - b) - 1
 
 
+STACK = 66
+"""Work stack entries: with the larger child pushed first, the items pending at once number at most
+``log2(n) + 2`` (each one waits beside a sibling at least as large as what is built meanwhile)."""
+
+
 @kernel
-def new_stack(n):
-    """A work stack for a subtree of ``n`` references (grows when needed)."""
-    cap = 8
-    while (1 << (cap - 4)) < n:
-        cap += 1
-    return np.empty((cap + 4, 4), np.int64)
+def new_stack():
+    """A work stack (``STACK`` rows ``slot, begin, end, side``); fixed size, so pushing never
+    reallocates (a function returning a reallocated array costs reference counting per push)."""
+    return np.empty((STACK, 4), np.int64)
 
 
 @kernel
 def push(stack, sp, slot, b, e, side):
-    """Push a work item; returns the (possibly grown) stack and the new stack pointer."""
-    if sp >= stack.shape[0]:
-        grown = np.empty((stack.shape[0] * 2, 4), np.int64)
-        grown[:sp] = stack[:sp]
-        stack = grown
+    """Push a work item; returns the new stack pointer."""
     stack[sp, 0] = slot
     stack[sp, 1] = b
     stack[sp, 2] = e
     stack[sp, 3] = side
-    return stack, sp + 1
+    return sp + 1
 
 
 @kernel
 def push_children(stack, sp, c, b, m, e):
-    """Push the two children of a split node (pair at ``c``), the larger first."""
+    """Push the two children of a split node (pair at ``c``), the larger first; returns the new
+    stack pointer."""
     if (m - b) >= (e - m):
-        stack, sp = push(stack, sp, c, b, m, END)
-        stack, sp = push(stack, sp, c + 1, m, e, START)
-    else:
-        stack, sp = push(stack, sp, c + 1, m, e, START)
-        stack, sp = push(stack, sp, c, b, m, END)
-    return stack, sp
+        sp = push(stack, sp, c, b, m, END)
+        return push(stack, sp, c + 1, m, e, START)
+    sp = push(stack, sp, c + 1, m, e, START)
+    return push(stack, sp, c, b, m, END)
 
 
 def root_pool(lower: np.ndarray, upper: np.ndarray):
     """A pool of ``2R - 1`` nodes whose root (slot 0) holds the box of all references."""
+    from ..kernels.aabb import union_box
     from ..layouts.binary import new_pool
 
     pool = new_pool(2 * lower.shape[0] - 1)
-    pool.lower[0] = lower.min(axis=0)
-    pool.upper[0] = upper.max(axis=0)
+    pool.lower[0], pool.upper[0] = union_box(lower, upper)
     return pool
 
 

@@ -27,6 +27,16 @@ def half_area(lx, ly, lz, ux, uy, uz):
 
 
 @kernel
+def half_area32(lx, ly, lz, ux, uy, uz):
+    """Half area in float32 without the emptiness test (the caller never uses an empty box's
+    value): the builders' inner loops."""
+    dx = ux - lx
+    dy = uy - ly
+    dz = uz - lz
+    return dx * dy + dy * dz + dz * dx
+
+
+@kernel
 def box_half_area(lo, hi):
     """Half area of the box given as two ``(3,)`` arrays."""
     return half_area(lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])
@@ -59,6 +69,38 @@ def bounds_of_rows(lower, upper, index, begin, end, out_lo, out_hi):
     out_hi[0] = ux
     out_hi[1] = uy
     out_hi[2] = uz
+
+
+@parallel_kernel
+def union_box(lower, upper):
+    """Union of all the boxes ``lower, upper (n, 3)``: two ``(3,)`` float32 arrays, reduced over
+    64 chunks in parallel (numpy's ``min(axis=0)`` on an ``(n, 3)`` array is strided and slow)."""
+    n = lower.shape[0]
+    k = 64
+    step = (n + k - 1) // k
+    part = np.empty((k, 6), np.float32)
+    for c in prange(k):
+        lx = ly = lz = F32_INF
+        ux = uy = uz = -F32_INF
+        for i in range(c * step, min(n, (c + 1) * step)):
+            lx = min(lx, lower[i, 0])
+            ly = min(ly, lower[i, 1])
+            lz = min(lz, lower[i, 2])
+            ux = max(ux, upper[i, 0])
+            uy = max(uy, upper[i, 1])
+            uz = max(uz, upper[i, 2])
+        part[c, 0] = lx
+        part[c, 1] = ly
+        part[c, 2] = lz
+        part[c, 3] = ux
+        part[c, 4] = uy
+        part[c, 5] = uz
+    lo = np.empty(3, np.float32)
+    hi = np.empty(3, np.float32)
+    for a in range(3):
+        lo[a] = part[:, a].min()
+        hi[a] = part[:, 3 + a].max()
+    return lo, hi
 
 
 @parallel_kernel

@@ -5,10 +5,12 @@ Node ``i`` has a box ``lower[i], upper[i]`` and ``first[i], count[i]``:
 * ``count[i] > 0``: a leaf over the references ``first[i] .. first[i] + count[i] - 1``;
 * ``count[i] == 0``: an inner node whose children are ``first[i]`` and ``first[i] + 1``.
 
-The root is node 0. Builders write nodes into a pool that may have holes (each parallel task owns a
-region) and references into arrays that may have gaps (BonsaiS keeps free space between groups);
-:func:`compact` turns that into the final layout: nodes in depth-first order with sibling pairs
-adjacent, references gathered in leaf order, the tree depth measured.
+The root is node 0. Builders write nodes into a pool whose unused slots keep ``count = -1`` (each
+parallel task owns a region, ``builders/topdown.py``) and references into arrays that may have
+gaps (BonsaiS keeps free space between groups). :func:`compact` squeezes both out in linear passes
+that keep the pool's order: sibling pairs stay adjacent, each subtree stays contiguous (a parent
+sits just before or just after its subtree), and when the leaves already tile the reference arrays
+they are used as they are.
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import prange
 
-from ..kernels.jit import kernel
+from ..kernels.jit import kernel, parallel_kernel
 
 
 class BinaryNodes(NamedTuple):
@@ -40,7 +43,8 @@ class BinaryNodes(NamedTuple):
 
 
 class NodePool(NamedTuple):
-    """Scratch node storage a builder writes into (same fields as :class:`BinaryNodes`)."""
+    """Scratch node storage a builder writes into (same fields as :class:`BinaryNodes`); slots
+    it does not use keep ``count = -1``."""
 
     lower: np.ndarray
     upper: np.ndarray
@@ -49,86 +53,105 @@ class NodePool(NamedTuple):
 
 
 def new_pool(capacity: int) -> NodePool:
-    """Allocate a node pool of ``capacity`` nodes (uninitialised boxes, count = 0)."""
+    """Allocate a node pool of ``capacity`` unused nodes (boxes uninitialised, count = -1)."""
     capacity = max(int(capacity), 1)
     return NodePool(np.empty((capacity, 3), np.float32), np.empty((capacity, 3), np.float32),
-                    np.zeros(capacity, np.int32), np.zeros(capacity, np.int32))
+                    np.empty(capacity, np.int32), np.full(capacity, -1, np.int32))
 
 
 @kernel
-def _count_reachable(first, count, root):
-    n_nodes = 0
-    n_refs = 0
-    stack = np.empty(64, np.int64)
-    sp = 0
-    stack[sp] = root
-    sp += 1
-    while sp > 0:
-        sp -= 1
-        i = stack[sp]
-        n_nodes += 1
-        if count[i] > 0:
-            n_refs += count[i]
+def _renumber(count, root):
+    """New index of every used slot (-1 for unused), in pool order; the root must be slot 0."""
+    n = count.shape[0]
+    new = np.empty(n, np.int32)
+    k = 0
+    for i in range(n):
+        if count[i] >= 0:
+            new[i] = k
+            k += 1
         else:
-            if sp + 2 > stack.shape[0]:
-                grown = np.empty(stack.shape[0] * 2, np.int64)
-                grown[:sp] = stack[:sp]
-                stack = grown
-            stack[sp] = first[i] + 1
-            stack[sp + 1] = first[i]
-            sp += 2
-    return n_nodes, n_refs
+            new[i] = -1
+    return new, k
+
+
+@parallel_kernel
+def _copy_nodes(p_lower, p_upper, p_first, p_count, new, lower, upper, first, count):
+    """Copy the used slots to their new index, children renumbered."""
+    n = p_count.shape[0]
+    for i in prange(n):
+        j = new[i]
+        if j < 0:
+            continue
+        for k in range(3):
+            lower[j, k] = p_lower[i, k]
+            upper[j, k] = p_upper[i, k]
+        c = p_count[i]
+        count[j] = c
+        first[j] = new[p_first[i]] if c == 0 else p_first[i]
 
 
 @kernel
-def _compact(p_lower, p_upper, p_first, p_count, root, ref_lower, ref_upper, ref_face,
-             lower, upper, first, count, o_ref_lower, o_ref_upper, o_ref_face):
-    stack = np.empty((64, 3), np.int64)  # (pool index, new index, depth)
-    sp = 0
-    stack[0, 0] = root
-    stack[0, 1] = 0
-    stack[0, 2] = 1
+def _leaves_tile(first, count, n_refs):
+    """Whether the leaves' reference ranges, taken in node order, are ``[0, n_refs)`` without gaps."""
+    nxt = 0
+    for i in range(first.shape[0]):
+        if count[i] > 0:
+            if first[i] != nxt:
+                return False
+            nxt += count[i]
+    return nxt == n_refs
+
+
+@kernel
+def _gather_leaf_refs(first, count, ref_lower, ref_upper, ref_face):
+    """References of every leaf, in node order, and each leaf's new first reference."""
+    total = 0
+    for i in range(first.shape[0]):
+        if count[i] > 0:
+            total += count[i]
+    lo = np.empty((total, 3), np.float32)
+    hi = np.empty((total, 3), np.float32)
+    fc = np.empty(total, np.int32)
+    new_first = np.zeros(first.shape[0], np.int32)
+    k = 0
+    for i in range(first.shape[0]):
+        c = count[i]
+        if c > 0:
+            new_first[i] = k
+            f = first[i]
+            for j in range(c):
+                for a in range(3):
+                    lo[k + j, a] = ref_lower[f + j, a]
+                    hi[k + j, a] = ref_upper[f + j, a]
+                fc[k + j] = ref_face[f + j]
+            k += c
+    return lo, hi, fc, new_first
+
+
+@kernel
+def tree_depth(first, count):
+    """Nodes on the longest root-to-leaf path."""
+    stack = np.empty((128, 2), np.int64)
+    stack[0, 0] = 0
+    stack[0, 1] = 1
     sp = 1
-    next_node = 1
-    next_ref = 0
     depth = 0
     while sp > 0:
         sp -= 1
-        o = stack[sp, 0]
-        n = stack[sp, 1]
-        d = stack[sp, 2]
+        i = stack[sp, 0]
+        d = stack[sp, 1]
         if d > depth:
             depth = d
-        for k in range(3):
-            lower[n, k] = p_lower[o, k]
-            upper[n, k] = p_upper[o, k]
-        c = p_count[o]
-        if c > 0:
-            first[n] = next_ref
-            count[n] = c
-            f = p_first[o]
-            for j in range(c):
-                for k in range(3):
-                    o_ref_lower[next_ref + j, k] = ref_lower[f + j, k]
-                    o_ref_upper[next_ref + j, k] = ref_upper[f + j, k]
-                o_ref_face[next_ref + j] = ref_face[f + j]
-            next_ref += c
-        else:
-            first[n] = next_node
-            count[n] = 0
+        if count[i] == 0:
             if sp + 2 > stack.shape[0]:
-                grown = np.empty((stack.shape[0] * 2, 3), np.int64)
+                grown = np.empty((stack.shape[0] * 2, 2), np.int64)
                 grown[:sp] = stack[:sp]
                 stack = grown
-            # push the right child first so that the left subtree is laid out first
-            stack[sp, 0] = p_first[o] + 1
-            stack[sp, 1] = next_node + 1
-            stack[sp, 2] = d + 1
-            stack[sp + 1, 0] = p_first[o]
-            stack[sp + 1, 1] = next_node
-            stack[sp + 1, 2] = d + 1
+            stack[sp, 0] = first[i]
+            stack[sp, 1] = d + 1
+            stack[sp + 1, 0] = first[i] + 1
+            stack[sp + 1, 1] = d + 1
             sp += 2
-            next_node += 2
     return depth
 
 
@@ -138,9 +161,10 @@ def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face):
     Parameters
     ----------
     pool : NodePool
-        Nodes reachable from ``root``; leaves index into the reference arrays.
+        The used slots form one tree rooted at ``root`` (which must be slot 0); leaves index into
+        the reference arrays.
     root : int
-        Pool index of the root node.
+        Pool index of the root node (0).
     ref_lower, ref_upper : (R, 3) float32
     ref_face : (R,) int32
         References as the builder left them (gaps allowed).
@@ -148,20 +172,25 @@ def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face):
     Returns
     -------
     nodes : BinaryNodes
-        Depth-first, root at 0, sibling pairs adjacent.
+        Root at 0, sibling pairs adjacent, subtrees contiguous.
     refs : tuple of (lower (M, 3) float32, upper (M, 3) float32, face (M,) int32)
-        The references in leaf order, ``M`` = number of references in leaves.
+        The references in leaf order (the input arrays themselves when the leaves tile them),
+        ``M`` = number of references in leaves.
     depth : int
-        Number of nodes on the longest root-to-leaf path (1 for a single leaf).
+        Nodes on the longest root-to-leaf path (1 for a single leaf).
     """
-    n_nodes, n_refs = _count_reachable(pool.first, pool.count, root)
-    lower = np.empty((n_nodes, 3), np.float32)
-    upper = np.empty((n_nodes, 3), np.float32)
-    first = np.empty(n_nodes, np.int32)
-    count = np.empty(n_nodes, np.int32)
-    o_lower = np.empty((n_refs, 3), np.float32)
-    o_upper = np.empty((n_refs, 3), np.float32)
-    o_face = np.empty(n_refs, np.int32)
-    depth = _compact(pool.lower, pool.upper, pool.first, pool.count, root, ref_lower, ref_upper, ref_face,
-                     lower, upper, first, count, o_lower, o_upper, o_face)
-    return BinaryNodes(lower, upper, first, count), (o_lower, o_upper, o_face), int(depth)
+    if root != 0:
+        raise ValueError(f"the pool's root must be slot 0, got {root}")
+    new, n = _renumber(pool.count, 0)
+    lower = np.empty((n, 3), np.float32)
+    upper = np.empty((n, 3), np.float32)
+    first = np.empty(n, np.int32)
+    count = np.empty(n, np.int32)
+    _copy_nodes(pool.lower, pool.upper, pool.first, pool.count, new, lower, upper, first, count)
+    refs = (ref_lower, ref_upper, ref_face)
+    if not _leaves_tile(first, count, ref_face.shape[0]):
+        lo, hi, fc, new_first = _gather_leaf_refs(first, count, ref_lower, ref_upper, ref_face)
+        leaf = count > 0
+        first[leaf] = new_first[leaf]
+        refs = (lo, hi, fc)
+    return BinaryNodes(lower, upper, first, count), refs, int(tree_depth(first, count))

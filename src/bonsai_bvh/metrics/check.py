@@ -2,8 +2,8 @@
 
 :func:`check_bvh` returns a list of human-readable problems (empty when the tree is sound):
 
-* the nodes form one tree rooted at 0: every inner node's children come after it, and every node
-  but the root is the child of exactly one inner node (nothing unreachable, no cycles);
+* the nodes form one tree rooted at 0: every node but the root is the child of exactly one inner
+  node and every node is reachable from the root (so nothing is shared, unreachable or cyclic);
 * the leaves' reference ranges tile ``[0, R)`` exactly, and every face has at least one reference;
 * every child box lies inside its parent's box and every reference box inside its leaf's box;
 * every reference box is non-empty and lies inside the bounding box of its face's triangle
@@ -14,6 +14,20 @@
 from __future__ import annotations
 
 import numpy as np
+
+
+def reachable(first, count) -> int:
+    """Nodes reached from the root, level by level (for a tree: all of them); numpy only."""
+    inner = count == 0
+    seen = 0
+    frontier = np.zeros(1, np.int64)
+    for _ in range(first.shape[0]):  # a tree has fewer levels than nodes
+        if not frontier.size:
+            break
+        seen += frontier.size
+        c = first[frontier[inner[frontier]]].astype(np.int64)
+        frontier = np.concatenate([c, c + 1])
+    return seen
 
 
 def _inside(in_lo, in_hi, out_lo, out_hi) -> np.ndarray:
@@ -38,15 +52,14 @@ def check_bvh(nodes, ref_lower, ref_upper, prim_ids, vertices, faces, max_leaf_s
     r = prim_ids.shape[0]
     if n == 0:
         return ["the tree has no nodes"]
-    idx = np.arange(n)
     inner = count == 0
     leaf = ~inner
     # one tree rooted at 0
     if (count < 0).any():
         problems.append(f"{int((count < 0).sum())} nodes have a negative count")
-    bad = inner & ((first <= idx) | (first + 1 >= n))
+    bad = inner & ((first < 1) | (first + 1 >= n))
     if bad.any():
-        problems.append(f"{int(bad.sum())} inner nodes have children out of range or before them, e.g. node "
+        problems.append(f"{int(bad.sum())} inner nodes have children out of range, e.g. node "
                         f"{int(np.flatnonzero(bad)[0])}")
         return problems
     parents = np.zeros(n, np.int64)
@@ -58,6 +71,9 @@ def check_bvh(nodes, ref_lower, ref_upper, prim_ids, vertices, faces, max_leaf_s
     if wrong.size:
         problems.append(f"{wrong.size} nodes are not the child of exactly one node (unreachable or shared), "
                         f"e.g. node {int(wrong[0])}")
+        return problems
+    if reachable(first, count) != n:
+        problems.append("some nodes are not reachable from the root (a cycle)")
     # leaves tile the references, every face is referenced
     lf, lc = first[leaf].astype(np.int64), count[leaf].astype(np.int64)
     if (lf < 0).any() or (lf + lc > r).any():
