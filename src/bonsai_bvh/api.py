@@ -75,7 +75,7 @@ def build(vertices, faces=None, method: str = DEFAULT_METHOD, *, options: BuildO
             refs = References(*face_references(v, f))
         result = spec.fn(refs, Geometry(v, f), opts, progress)
         with timer.phase("compact"):
-            nodes, leaf_refs, depth = compact(result.pool, result.root, *result.refs)
+            nodes, leaf_refs, depth = compact(result.pool, result.root, *result.refs, head=result.head)
         seconds = time.perf_counter() - t0
     phases = {"references": timer.phases["references"], **result.phases, "compact": timer.phases["compact"]}
     return BVH(v, f, nodes, leaf_refs[0], leaf_refs[1], leaf_refs[2], depth, method, opts.as_dict(),

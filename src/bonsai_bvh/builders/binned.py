@@ -33,6 +33,7 @@ from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
+from ..kernels.rows import add_centroid, centroid_bounds, rows_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
 
 INF32 = np.float32(np.inf)
@@ -62,29 +63,6 @@ def bin_of(c, cmin, scale, nb):
     if x >= nb:
         return nb - 1
     return x
-
-
-@kernel
-def centroid_bounds(lower, upper, b, e, cb):
-    """``cb[0:3], cb[3:6]`` = bounds of (twice) the centroids of rows ``[b, e)``."""
-    l0 = l1 = l2 = INF32
-    u0 = u1 = u2 = -INF32
-    for i in range(b, e):
-        c0 = lower[i, 0] + upper[i, 0]
-        c1 = lower[i, 1] + upper[i, 1]
-        c2 = lower[i, 2] + upper[i, 2]
-        l0 = min(l0, c0)
-        l1 = min(l1, c1)
-        l2 = min(l2, c2)
-        u0 = max(u0, c0)
-        u1 = max(u1, c1)
-        u2 = max(u2, c2)
-    cb[0] = l0
-    cb[1] = l1
-    cb[2] = l2
-    cb[3] = u0
-    cb[4] = u1
-    cb[5] = u2
 
 
 @kernel
@@ -195,28 +173,6 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
 
 
 @kernel
-def swap_rows(lower, upper, face, i, j):
-    for c in range(3):
-        t = lower[i, c]
-        lower[i, c] = lower[j, c]
-        lower[j, c] = t
-        t = upper[i, c]
-        upper[i, c] = upper[j, c]
-        upper[j, c] = t
-    f = face[i]
-    face[i] = face[j]
-    face[j] = f
-
-
-@kernel
-def add_centroid(cb, lower, upper, i):
-    for c in range(3):
-        x = lower[i, c] + upper[i, c]
-        cb[c] = min(cb[c], x)
-        cb[3 + c] = max(cb[3 + c], x)
-
-
-@kernel
 def partition_rows(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, child_cb):
     """Hoare partition of rows ``[b, e)``: bin < ``split_bin`` first; returns the split position.
     The centroid bounds of both sides are accumulated into ``child_cb[0], child_cb[1]``."""
@@ -243,18 +199,6 @@ def partition_rows(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, c
         i += 1
         j -= 1
     return i
-
-
-@kernel
-def rows_box(lower, upper, b, e, box):
-    """``box[0:3], box[3:6]`` = union box of rows ``[b, e)``."""
-    for c in range(3):
-        box[c] = INF32
-        box[3 + c] = -INF32
-    for i in range(b, e):
-        for c in range(3):
-            box[c] = min(box[c], lower[i, c])
-            box[3 + c] = max(box[3 + c], upper[i, c])
 
 
 @kernel

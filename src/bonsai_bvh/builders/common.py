@@ -54,6 +54,7 @@ class BuildResult:
     refs: References
     phases: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    head: tuple | None = None  # (NodePool, link) placed before the pool (Bonsai's top tree)
 
 
 class PhaseTimer:

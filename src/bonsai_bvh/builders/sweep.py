@@ -36,53 +36,77 @@ INF32 = np.float32(np.inf)
 
 
 @parallel_kernel
-def sort_axes(lower, upper, orders):
+def pack_boxes(lower, upper):
+    """The references' boxes packed as ``(R, 8)`` float32 rows ``-lower, 0, upper, 0``.
+
+    One 32-byte row per reference is one cache line half instead of two separate rows, and with the
+    lower corner negated every box union is a maximum of the same lanes: the sweep's gathers run
+    twice as fast as over separate ``lower, upper`` arrays (measured). Twice the centroid on axis
+    ``a`` is ``box[i, 4 + a] - box[i, a]``.
+    """
+    n = lower.shape[0]
+    box = np.empty((n, 8), np.float32)
+    for i in prange(n):
+        for a in range(3):
+            box[i, a] = -lower[i, a]
+            box[i, 4 + a] = upper[i, a]
+        box[i, 3] = 0
+        box[i, 7] = 0
+    return box
+
+
+@parallel_kernel
+def sort_axes(box, orders):
     """``orders[a]`` = references sorted by centroid on axis ``a`` (stable), the 3 axes in parallel.
 
     Parameters
     ----------
-    lower, upper : (R, 3) float32
+    box : (R, 8) float32 (``pack_boxes``)
     orders : (3, R) int32, written
     """
-    n = lower.shape[0]
+    n = box.shape[0]
     for a in prange(3):
         keys = np.empty(n, np.float32)
         for i in range(n):
-            keys[i] = lower[i, a] + upper[i, a]
+            keys[i] = box[i, 4 + a] - box[i, a]
         argsort_float32(keys, orders[a], np.empty(2 * n, np.uint32), np.empty(n, np.int32))
 
 
 @kernel
-def sweep_axis(lower, upper, order, b, e, areas):
+def sweep_axis(box, order, b, e, areas):
     """Best split of positions ``[b, e)`` along one sorted ``order``: returns ``(m, sum_an)``, the
-    left child being ``order[b:m]`` and ``sum_an = A_L N_L + A_R N_R`` (half areas).
-    ``areas[b:e]`` is scratch (float64)."""
-    best = np.inf
+    left child being ``order[b:m]`` and ``sum_an = A_L N_L + A_R N_R`` (half areas, float32).
+    ``areas[b:e]`` is float32 scratch."""
+    best = INF32
     best_m = (b + e) // 2
     # 1. prefix areas: areas[k] = A(box of order[b..k])
-    lx = ly = lz = INF32
-    ux = uy = uz = -INF32
+    a0 = a1 = a2 = a4 = a5 = a6 = -INF32
     for k in range(b, e - 1):
         i = order[k]
-        lx = min(lx, lower[i, 0])
-        ly = min(ly, lower[i, 1])
-        lz = min(lz, lower[i, 2])
-        ux = max(ux, upper[i, 0])
-        uy = max(uy, upper[i, 1])
-        uz = max(uz, upper[i, 2])
-        areas[k] = half_area(lx, ly, lz, ux, uy, uz)
+        a0 = max(a0, box[i, 0])
+        a1 = max(a1, box[i, 1])
+        a2 = max(a2, box[i, 2])
+        a4 = max(a4, box[i, 4])
+        a5 = max(a5, box[i, 5])
+        a6 = max(a6, box[i, 6])
+        dx = a4 + a0
+        dy = a5 + a1
+        dz = a6 + a2
+        areas[k] = dx * dy + dy * dz + dz * dx
     # 2. suffix boxes, and the cost of splitting before position k
-    lx = ly = lz = INF32
-    ux = uy = uz = -INF32
+    a0 = a1 = a2 = a4 = a5 = a6 = -INF32
     for k in range(e - 1, b, -1):
         i = order[k]
-        lx = min(lx, lower[i, 0])
-        ly = min(ly, lower[i, 1])
-        lz = min(lz, lower[i, 2])
-        ux = max(ux, upper[i, 0])
-        uy = max(uy, upper[i, 1])
-        uz = max(uz, upper[i, 2])
-        cost = areas[k - 1] * (k - b) + half_area(lx, ly, lz, ux, uy, uz) * (e - k)
+        a0 = max(a0, box[i, 0])
+        a1 = max(a1, box[i, 1])
+        a2 = max(a2, box[i, 2])
+        a4 = max(a4, box[i, 4])
+        a5 = max(a5, box[i, 5])
+        a6 = max(a6, box[i, 6])
+        dx = a4 + a0
+        dy = a5 + a1
+        dz = a6 + a2
+        cost = areas[k - 1] * np.float32(k - b) + (dx * dy + dy * dz + dz * dx) * np.float32(e - k)
         if cost < best:
             best = cost
             best_m = k
@@ -90,33 +114,33 @@ def sweep_axis(lower, upper, order, b, e, areas):
 
 
 @kernel
-def sweep_node(lower, upper, orders, b, e, areas):
+def sweep_node(box, orders, b, e, areas):
     """Best sweep split over the three axes: ``(axis, m, sum_an)`` (the first axis wins ties)."""
-    best = np.inf
+    best = INF32
     best_axis = 0
     best_m = (b + e) // 2
     for a in range(3):
-        m, cost = sweep_axis(lower, upper, orders[a], b, e, areas)
+        m, cost = sweep_axis(box, orders[a], b, e, areas)
         if cost < best:
             best = cost
             best_axis = a
             best_m = m
-    return best_axis, best_m, best
+    return best_axis, best_m, np.float64(best)
 
 
 @parallel_kernel
-def sweep_root(lower, upper, orders):
+def sweep_root(box, orders):
     """``sweep_node`` of the root, its three axes in parallel (same result as the serial one)."""
-    n = lower.shape[0]
+    n = box.shape[0]
     ms = np.empty(3, np.int64)
-    costs = np.empty(3, np.float64)
+    costs = np.empty(3, np.float32)
     for a in prange(3):
-        ms[a], costs[a] = sweep_axis(lower, upper, orders[a], 0, n, np.empty(n, np.float64))
+        ms[a], costs[a] = sweep_axis(box, orders[a], 0, n, np.empty(n, np.float32))
     best_axis = 0
     for a in range(1, 3):
         if costs[a] < costs[best_axis]:
             best_axis = a
-    return best_axis, ms[best_axis], costs[best_axis]
+    return best_axis, ms[best_axis], np.float64(costs[best_axis])
 
 
 @kernel
@@ -146,28 +170,27 @@ def stable_partition(orders, axis, b, m, e, flag, tmp):
 
 
 @kernel
-def write_box(lower, upper, order, b, e, p_lower, p_upper, slot):
+def write_box(box, order, b, e, p_lower, p_upper, slot):
     """Pool box ``slot`` = union of the references ``order[b:e]``."""
-    lx = ly = lz = INF32
-    ux = uy = uz = -INF32
+    a0 = a1 = a2 = a4 = a5 = a6 = -INF32
     for k in range(b, e):
         i = order[k]
-        lx = min(lx, lower[i, 0])
-        ly = min(ly, lower[i, 1])
-        lz = min(lz, lower[i, 2])
-        ux = max(ux, upper[i, 0])
-        uy = max(uy, upper[i, 1])
-        uz = max(uz, upper[i, 2])
-    p_lower[slot, 0] = lx
-    p_lower[slot, 1] = ly
-    p_lower[slot, 2] = lz
-    p_upper[slot, 0] = ux
-    p_upper[slot, 1] = uy
-    p_upper[slot, 2] = uz
+        a0 = max(a0, box[i, 0])
+        a1 = max(a1, box[i, 1])
+        a2 = max(a2, box[i, 2])
+        a4 = max(a4, box[i, 4])
+        a5 = max(a5, box[i, 5])
+        a6 = max(a6, box[i, 6])
+    p_lower[slot, 0] = -a0
+    p_lower[slot, 1] = -a1
+    p_lower[slot, 2] = -a2
+    p_upper[slot, 0] = a4
+    p_upper[slot, 1] = a5
+    p_upper[slot, 2] = a6
 
 
 @kernel
-def split_node(lower, upper, orders, s, b, e, side, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
+def split_node(box, orders, s, b, e, side, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                ct, ci, min_leaf, max_leaf, axis, m, sum_an):
     """Decide and carry out the split of the node at pool slot ``s`` over positions ``[b, e)``.
 
@@ -181,7 +204,7 @@ def split_node(lower, upper, orders, s, b, e, side, p_lower, p_upper, p_first, p
         p_count[s] = n
         return -1, -1
     if n > 1 and axis < 0:
-        axis, m, sum_an = sweep_node(lower, upper, orders, b, e, areas)
+        axis, m, sum_an = sweep_node(box, orders, b, e, areas)
     if make_leaf(n, sum_an, area, ct, ci, max_leaf):
         p_first[s] = b
         p_count[s] = n
@@ -190,17 +213,18 @@ def split_node(lower, upper, orders, s, b, e, side, p_lower, p_upper, p_first, p
     c = child_pair(s, side, b, m, e)
     p_first[s] = c
     p_count[s] = 0
-    write_box(lower, upper, orders[axis], b, m, p_lower, p_upper, c)
-    write_box(lower, upper, orders[axis], m, e, p_lower, p_upper, c + 1)
+    write_box(box, orders[axis], b, m, p_lower, p_upper, c)
+    write_box(box, orders[axis], m, e, p_lower, p_upper, c + 1)
     return m, c
 
 
 @kernel
-def sweep_subtree(lower, upper, orders, slot, b, e, side, p_lower, p_upper, p_first, p_count,
+def sweep_subtree(box, orders, slot, b, e, side, p_lower, p_upper, p_first, p_count,
                   areas, flag, tmp, ct, ci, min_leaf, max_leaf):
     """Build the whole subtree over positions ``[b, e)`` rooted at pool ``slot`` (box already written).
 
-    ``flag`` (indexed by reference) and ``areas[b:e]``, ``tmp[b:e]`` are scratch; subtrees over
+    ``box`` is ``pack_boxes``'s layout. ``flag`` (indexed by reference) and ``areas[b:e]`` (float32),
+    ``tmp[b:e]`` are scratch; subtrees over
     disjoint ranges may be built concurrently.
     """
     stack = new_stack()
@@ -210,28 +234,28 @@ def sweep_subtree(lower, upper, orders, slot, b, e, side, p_lower, p_upper, p_fi
         s = stack[sp, 0]
         b0 = stack[sp, 1]
         e0 = stack[sp, 2]
-        m, c = split_node(lower, upper, orders, s, b0, e0, stack[sp, 3], p_lower, p_upper, p_first, p_count,
+        m, c = split_node(box, orders, s, b0, e0, stack[sp, 3], p_lower, p_upper, p_first, p_count,
                           areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
         if m >= 0:
             sp = push_children(stack, sp, c, b0, m, e0)
 
 
 @parallel_kernel
-def sweep_tasks(lower, upper, orders, tasks, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
+def sweep_tasks(box, orders, tasks, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                 ct, ci, min_leaf, max_leaf):
     """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``) in parallel."""
     for t in prange(tasks.shape[0]):
-        sweep_subtree(lower, upper, orders, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3],
+        sweep_subtree(box, orders, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3],
                       p_lower, p_upper, p_first, p_count, areas, flag, tmp, ct, ci, min_leaf, max_leaf)
 
 
 @parallel_kernel
-def sweep_level(lower, upper, orders, items, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
+def sweep_level(box, orders, items, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                 ct, ci, min_leaf, max_leaf, children):
     """Split every node of one level in parallel (see ``binned.binned_level``)."""
     for t in prange(items.shape[0]):
         s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
-        m, c = split_node(lower, upper, orders, s, b, e, sd, p_lower, p_upper, p_first, p_count,
+        m, c = split_node(box, orders, s, b, e, sd, p_lower, p_upper, p_first, p_count,
                           areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
         topdown.write_children(children, t, m, c, b, e)
 
@@ -257,18 +281,19 @@ def sweep_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
     n = refs.face.shape[0]
     args = opts.cost_args()
     with timer.phase("sort"):
+        box = pack_boxes(refs.lower, refs.upper)
         orders = np.empty((3, n), np.int32)
-        sort_axes(refs.lower, refs.upper, orders)
+        sort_axes(box, orders)
     with timer.phase("top levels"):
         pool = topdown.root_pool(refs.lower, refs.upper)
-        areas = np.empty(n, np.float64)
+        areas = np.empty(n, np.float32)
         flag = np.empty(n, np.uint8)
         tmp = np.empty(n, np.int32)
         scratch = (areas, flag, tmp)
         threshold = topdown.task_threshold(n)
         if n > threshold:
-            axis, m, sum_an = sweep_root(refs.lower, refs.upper, orders)
-            m, c = split_node(refs.lower, refs.upper, orders, 0, 0, n, START, *pool, *scratch, *args,
+            axis, m, sum_an = sweep_root(box, orders)
+            m, c = split_node(box, orders, 0, 0, n, START, *pool, *scratch, *args,
                               axis, m, sum_an)
             items = topdown.children_items(m, c, 0, n)
         else:
@@ -276,12 +301,12 @@ def sweep_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
 
         def split_level(level, aux):
             children = np.empty((2 * level.shape[0], 4), np.int64)
-            sweep_level(refs.lower, refs.upper, orders, level, *pool, *scratch, *args, children)
+            sweep_level(box, orders, level, *pool, *scratch, *args, children)
             return children, np.empty((children.shape[0], 0), np.float32)
 
         tasks, _ = topdown.breadth_first(items, np.empty((len(items), 0), np.float32), threshold, split_level)
     with timer.phase("subtrees"), topdown.dynamic_schedule():
-        sweep_tasks(refs.lower, refs.upper, orders, tasks, *pool, *scratch, *args)
+        sweep_tasks(box, orders, tasks, *pool, *scratch, *args)
     with timer.phase("gather"):
         leaf_refs = References(*gather_refs(refs.lower, refs.upper, refs.face, orders[0]))
     return BuildResult(pool, 0, leaf_refs, timer.phases)

@@ -60,18 +60,24 @@ def new_pool(capacity: int) -> NodePool:
 
 
 @kernel
-def _renumber(count, root):
-    """New index of every used slot (-1 for unused), in pool order; the root must be slot 0."""
+def _renumber(count, root, offset):
+    """New index of every used slot (count >= 0; -1 for unused): ``root`` (if >= 0) gets ``offset``,
+    the others follow in pool order. Returns the mapping and the number of used slots."""
     n = count.shape[0]
     new = np.empty(n, np.int32)
-    k = 0
+    k = offset
+    if root >= 0:
+        new[root] = k
+        k += 1
     for i in range(n):
+        if i == root:
+            continue
         if count[i] >= 0:
             new[i] = k
             k += 1
         else:
             new[i] = -1
-    return new, k
+    return new, k - offset
 
 
 @parallel_kernel
@@ -91,15 +97,36 @@ def _copy_nodes(p_lower, p_upper, p_first, p_count, new, lower, upper, first, co
 
 
 @kernel
+def _copy_head(h_lower, h_upper, h_first, h_count, link, new_main, lower, upper, first, count):
+    """Copy the head nodes to the front; a linked inner node's children are main-pool slots."""
+    for i in range(h_count.shape[0]):
+        for k in range(3):
+            lower[i, k] = h_lower[i, k]
+            upper[i, k] = h_upper[i, k]
+        c = h_count[i]
+        count[i] = c
+        if c == 0 and link[i]:
+            first[i] = new_main[h_first[i]]
+        else:
+            first[i] = h_first[i]
+
+
+@kernel
 def _leaves_tile(first, count, n_refs):
-    """Whether the leaves' reference ranges, taken in node order, are ``[0, n_refs)`` without gaps."""
-    nxt = 0
+    """Whether the leaves' reference ranges cover ``[0, n_refs)`` exactly once each."""
+    seen = np.zeros(n_refs, np.uint8)
+    total = 0
     for i in range(first.shape[0]):
-        if count[i] > 0:
-            if first[i] != nxt:
+        c = count[i]
+        if c > 0:
+            total += c
+            if first[i] < 0 or first[i] + c > n_refs:
                 return False
-            nxt += count[i]
-    return nxt == n_refs
+            for r in range(first[i], first[i] + c):
+                if seen[r]:
+                    return False
+                seen[r] = 1
+    return total == n_refs
 
 
 @kernel
@@ -155,19 +182,22 @@ def tree_depth(first, count):
     return depth
 
 
-def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face):
+def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face, head=None):
     """Compact a node pool into the final layout.
 
     Parameters
     ----------
     pool : NodePool
-        The used slots form one tree rooted at ``root`` (which must be slot 0); leaves index into
-        the reference arrays.
+        The used slots (``count >= 0``) form one tree rooted at slot ``root`` (or, with ``head``,
+        the subtrees the head links to); leaves index into the reference arrays.
     root : int
-        Pool index of the root node (0).
+        Pool slot of the root node (ignored with ``head``).
     ref_lower, ref_upper : (R, 3) float32
     ref_face : (R,) int32
         References as the builder left them (gaps allowed).
+    head : (NodePool, (H,) bool), optional
+        Nodes to place first, already compact, root at 0 (Bonsai's top tree): an inner head node
+        whose ``link`` flag is set has its children at pool slots ``first, first + 1``.
 
     Returns
     -------
@@ -179,14 +209,17 @@ def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face):
     depth : int
         Nodes on the longest root-to-leaf path (1 for a single leaf).
     """
-    if root != 0:
-        raise ValueError(f"the pool's root must be slot 0, got {root}")
-    new, n = _renumber(pool.count, 0)
+    h = 0 if head is None else head[0].count.shape[0]
+    new, m = _renumber(pool.count, root if head is None else -1, h)
+    n = h + m
     lower = np.empty((n, 3), np.float32)
     upper = np.empty((n, 3), np.float32)
     first = np.empty(n, np.int32)
     count = np.empty(n, np.int32)
     _copy_nodes(pool.lower, pool.upper, pool.first, pool.count, new, lower, upper, first, count)
+    if head is not None:
+        hp, link = head
+        _copy_head(hp.lower, hp.upper, hp.first, hp.count, link, new, lower, upper, first, count)
     refs = (ref_lower, ref_upper, ref_face)
     if not _leaves_tile(first, count, ref_face.shape[0]):
         lo, hi, fc, new_first = _gather_leaf_refs(first, count, ref_lower, ref_upper, ref_face)

@@ -1,0 +1,292 @@
+"""Bonsai: rapid BVH construction with mini trees (Ganestam, Barringer, Doggett, Akenine-Moller,
+"Bonsai: Rapid Bounding Volume Hierarchy Generation using Mini Trees", JCGT 4(3), 2015).
+
+The four phases of DESIGN.md section 3.1:
+
+A. **Partition by midpoints.** Recursively split a group of references at the middle of the
+   widest axis of its (doubled) centroid bounds, in place, no SAH, until groups hold at most
+   ``T`` references. The plane lies strictly inside the centroid bounds, so both sides are
+   non-empty unless all centroids coincide (such a group stays whole, whatever its size).
+   Level by level, one ``prange`` over the groups of a level; each partition pass also yields
+   the children's centroid bounds.
+B. **Mini trees in parallel.** ``prange`` over the groups (largest first, handed out one at a
+   time). Each group is sorted once per axis (radix sort) and built by the "improved sweep"
+   (``sweep.sweep_subtree``: full sweep SAH, orders kept by stable partitions). Group ``[b, e)``
+   owns the pool region ``[2b, 2e - 1)``.
+C. **Pruning.** A mini-tree node whose box area exceeds ``pruning_threshold`` times the mean
+   mini-tree root area is deleted and its children promoted, recursively (a group that mixes a few
+   huge triangles with many small ones makes a bad top-tree leaf). What remains are the top tree's
+   leaves. ``pruning_repeat`` adds the authors' last variant: multiply the threshold by 0.4 until
+   there are ten times as many top-tree leaves as mini trees.
+D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf; each top-tree leaf
+   becomes a copy of its promoted node, linked to that node's children in the mini-tree pool
+   (``layouts.binary.compact(head=...)``).
+
+``T`` ("auto"): see :func:`auto_mini_tree_size`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from ..kernels.aabb import half_area
+from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.rows import centroid_bounds, partition_plane
+from ..kernels.sort import argsort_float32
+from ..layouts.binary import compact, new_pool
+from ..options import BonsaiOptions
+from ..registry import register_builder
+from . import topdown
+from .common import BuildResult, PhaseTimer, References
+from .sweep import gather_refs, pack_boxes, sort_axes, sweep_subtree, write_box
+
+
+def auto_mini_tree_size(n: int) -> int:
+    """The default ``T``: the power of two nearest ``n / 64``, clamped to [512, 8192].
+
+    Between 512 and 8192 "based on the overall scene size" is all the paper says; the authors'
+    code used 8192. ``n / 64`` keeps 64 or more groups, enough to balance the parallel mini-tree
+    phase, while groups of a few thousand references stay in a core's cache. Measured on the
+    real scenes (CHANGELOG.md, issue notes).
+    """
+    t = 1 << max(0, int(round(np.log2(max(n, 1) / 64.0))))
+    return int(min(8192, max(512, t)))
+
+
+# ---------------------------------------------------------------- phase A: midpoint partition
+@kernel
+def split_group(lower, upper, face, b, e, cb, t_max, left_cb, right_cb):
+    """Split group ``[b, e)`` (centroid bounds ``cb``) at the middle of its widest centroid axis;
+    returns the split position, or -1 when the group is final (at most ``t_max`` references, or
+    centroids that the midpoint cannot separate)."""
+    if e - b <= t_max:
+        return -1
+    axis = 0
+    ext = cb[3] - cb[0]
+    for a in range(1, 3):
+        if cb[3 + a] - cb[a] > ext:
+            ext = cb[3 + a] - cb[a]
+            axis = a
+    if not ext > 0:
+        return -1
+    plane2 = (cb[axis] + cb[3 + axis]) * np.float32(0.5)
+    m = partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb)
+    if m == b or m == e:  # the plane fell on the lower bound (adjacent floats): cannot split
+        return -1
+    return m
+
+
+@parallel_kernel
+def partition_level(lower, upper, face, items, items_cb, t_max, children, children_cb):
+    """Split every group of a level in parallel; ``children[2i], children[2i+1]`` get the halves
+    of group ``i`` as ``(b, e)`` rows, or ``(-1, -1)`` twice when group ``i`` is final."""
+    for t in prange(items.shape[0]):
+        b, e = items[t, 0], items[t, 1]
+        m = split_group(lower, upper, face, b, e, items_cb[t], t_max, children_cb[2 * t], children_cb[2 * t + 1])
+        if m < 0:
+            children[2 * t, 0] = -1
+            children[2 * t + 1, 0] = -1
+        else:
+            children[2 * t, 0] = b
+            children[2 * t, 1] = m
+            children[2 * t + 1, 0] = m
+            children[2 * t + 1, 1] = e
+
+
+def midpoint_groups(lower, upper, face, t_max: int) -> np.ndarray:
+    """Phase A: reorder the rows in place into groups; returns the groups as ``(G, 2)`` int64 rows
+    ``(b, e)``, in order."""
+    n = lower.shape[0]
+    cb = np.empty(6, np.float32)
+    centroid_bounds(lower, upper, 0, n, cb)
+    level = np.array([[0, n]], np.int64)
+    level_cb = cb[None].copy()
+    final = []
+    while level.shape[0]:
+        children = np.empty((2 * level.shape[0], 2), np.int64)
+        children_cb = np.empty((2 * level.shape[0], 6), np.float32)
+        partition_level(lower, upper, face, level, level_cb, t_max, children, children_cb)
+        done = children[0::2, 0] < 0
+        final.append(level[done])
+        keep = np.repeat(~done, 2)
+        level, level_cb = children[keep], children_cb[keep]
+    groups = np.concatenate(final)
+    return np.ascontiguousarray(groups[np.argsort(groups[:, 0], kind="stable")])
+
+
+# ---------------------------------------------------------------- phase B: mini trees
+@kernel
+def sort_group(box, orders, b, e):
+    """``orders[a, b:e]`` = the rows of group ``[b, e)`` sorted by centroid on axis ``a`` (stable)."""
+    n = e - b
+    keys = np.empty(n, np.float32)
+    local = np.empty(n, np.int32)
+    sk = np.empty(2 * n, np.uint32)
+    so = np.empty(n, np.int32)
+    for a in range(3):
+        for i in range(n):
+            keys[i] = box[b + i, 4 + a] - box[b + i, a]
+        argsort_float32(keys, local, sk, so)
+        for i in range(n):
+            orders[a, b + i] = b + local[i]
+
+
+@parallel_kernel
+def build_mini_trees(box, groups, orders, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
+                     ct, ci, min_leaf, max_leaf):
+    """Sort and build the mini tree of every group in parallel; group ``[b, e)`` has its root at
+    pool slot ``2b``."""
+    for g in prange(groups.shape[0]):
+        b, e = groups[g, 0], groups[g, 1]
+        sort_group(box, orders, b, e)
+        write_box(box, orders[0], b, e, p_lower, p_upper, 2 * b)
+        sweep_subtree(box, orders, 2 * b, b, e, topdown.START, p_lower, p_upper, p_first, p_count,
+                      areas, flag, tmp, ct, ci, min_leaf, max_leaf)
+
+
+# ---------------------------------------------------------------- phase C: pruning
+@kernel
+def slot_area(p_lower, p_upper, s):
+    return half_area(p_lower[s, 0], p_lower[s, 1], p_lower[s, 2], p_upper[s, 0], p_upper[s, 1], p_upper[s, 2])
+
+
+@kernel
+def prune(p_lower, p_upper, p_first, p_count, roots, thr, out, deleted):
+    """Promote, from every mini tree, the highest nodes whose area is at most ``thr`` (or that are
+    leaves); the inner nodes above them are deleted. Writes the promoted slots to ``out`` and
+    marks deleted slots in ``deleted`` (if it is non-empty); returns how many were promoted."""
+    k = 0
+    mark = deleted.shape[0] > 0
+    stack = np.empty(128, np.int64)
+    for g in range(roots.shape[0]):
+        sp = 0
+        stack[0] = roots[g]
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            s = stack[sp]
+            if p_count[s] == 0 and slot_area(p_lower, p_upper, s) > thr:
+                if mark:
+                    deleted[s] = 1
+                if sp + 2 > stack.shape[0]:
+                    grown = np.empty(stack.shape[0] * 2, np.int64)
+                    grown[:sp] = stack[:sp]
+                    stack = grown
+                stack[sp] = p_first[s] + 1
+                stack[sp + 1] = p_first[s]
+                sp += 2
+            else:
+                out[k] = s
+                k += 1
+    return k
+
+
+def choose_pruning(pool, roots, threshold: float, repeat: bool):
+    """Phase C's threshold: ``threshold`` times the mean mini-tree root area (half areas, as in the
+    pool), lowered by 0.4 per round with ``repeat`` until there are 10 promoted nodes per mini tree
+    (or nothing is left to open). Returns ``(threshold_area, rounds)``."""
+    d = np.maximum(pool.upper[roots].astype(np.float64) - pool.lower[roots].astype(np.float64), 0.0)
+    mean = float((d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0]).mean())
+    thr = threshold * mean
+    out = np.empty(pool.count.shape[0], np.int64)
+    no_marks = np.zeros(0, np.uint8)
+    rounds = 1
+    if repeat:
+        k = prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, out, no_marks)
+        while k < 10 * len(roots) and rounds < 64:  # 0.4**64 ~ 1e-26: every inner node is open by then
+            thr *= 0.4
+            rounds += 1
+            k = prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, out, no_marks)
+    return thr, rounds
+
+
+@kernel
+def free_slots(p_count, deleted, promoted):
+    """Mark the deleted and the promoted slots unused (the top tree's copies replace them)."""
+    for s in range(deleted.shape[0]):
+        if deleted[s]:
+            p_count[s] = -1
+    for i in range(promoted.shape[0]):
+        p_count[promoted[i]] = -1
+
+
+# ---------------------------------------------------------------- phase D: top tree
+@kernel
+def link_top_leaves(h_first, h_count, order, promoted, p_first, p_count, link):
+    """Turn every top-tree leaf (one reference: a promoted node) into a copy of that node."""
+    for i in range(h_count.shape[0]):
+        if h_count[i] > 0:
+            u = promoted[order[h_first[i]]]
+            if p_count[u] == 0:
+                h_count[i] = 0
+                h_first[i] = p_first[u]
+                link[i] = True
+            else:
+                h_count[i] = p_count[u]
+                h_first[i] = p_first[u]
+
+
+def top_tree(pool, promoted: np.ndarray, opts):
+    """Sweep SAH over the promoted nodes (one per leaf); returns ``(head_pool, link)``."""
+    k = promoted.shape[0]
+    lo = np.ascontiguousarray(pool.lower[promoted])
+    hi = np.ascontiguousarray(pool.upper[promoted])
+    box = pack_boxes(lo, hi)
+    orders = np.empty((3, k), np.int32)
+    sort_axes(box, orders)
+    top = topdown.root_pool(lo, hi)
+    ct, ci = float(opts.traversal_cost), float(opts.intersection_cost)
+    sweep_subtree(box, orders, 0, 0, k, topdown.START, *top, np.empty(k, np.float32), np.empty(k, np.uint8),
+                  np.empty(k, np.int32), ct, ci, 1, 1)
+    head_nodes, _, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
+    h_first = head_nodes.first.copy()
+    h_count = head_nodes.count.copy()
+    link = np.zeros(h_count.shape[0], np.bool_)
+    link_top_leaves(h_first, h_count, orders[0], promoted, pool.first, pool.count, link)
+    from ..layouts.binary import NodePool
+
+    return NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link
+
+
+def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, phase_a_name="partition") -> BuildResult:
+    """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows over the refs)
+    skips phase A: BonsaiS brings its own partition."""
+    n = refs.face.shape[0]
+    lower, upper, face = refs
+    t = auto_mini_tree_size(n) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
+    if groups is None:
+        with timer.phase(phase_a_name):
+            groups = midpoint_groups(lower, upper, face, t)
+    with timer.phase("mini trees"), topdown.dynamic_schedule():
+        orders = np.empty((3, n), np.int32)
+        pool = new_pool(2 * n - 1)
+        by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
+        box = pack_boxes(lower, upper)
+        build_mini_trees(box, by_size, orders, *pool, np.empty(n, np.float32), np.empty(n, np.uint8),
+                         np.empty(n, np.int32), *opts.cost_args())
+    with timer.phase("pruning"):
+        roots = np.ascontiguousarray(2 * groups[:, 0])
+        thr, rounds = choose_pruning(pool, roots, float(opts.pruning_threshold), bool(opts.pruning_repeat))
+        out = np.empty(pool.count.shape[0], np.int64)
+        deleted = np.zeros(pool.count.shape[0], np.uint8)
+        k = prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, out, deleted)
+        promoted = np.ascontiguousarray(out[:k])
+    with timer.phase("top tree"):
+        head = top_tree(pool, promoted, opts)
+        free_slots(pool.count, deleted, promoted)
+    with timer.phase("gather"):
+        leaf_refs = References(*gather_refs(lower, upper, face, orders[0]))
+    sizes = groups[:, 1] - groups[:, 0]
+    stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
+             "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
+             "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
+             "top_tree_leaves": int(k), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds)}
+    return BuildResult(pool, -1, leaf_refs, timer.phases, stats, head=head)
+
+
+@register_builder("bonsai", BonsaiOptions, summary="Bonsai mini trees: midpoint partition, parallel sweep SAH "
+                  "mini trees, pruning, top tree", reference="Ganestam, Barringer, Doggett, Akenine-Moller, "
+                  "Bonsai, JCGT 4(3) 2015")
+def build_bonsai(refs: References, geometry, opts: BonsaiOptions, progress) -> BuildResult:
+    return bonsai_build(refs, opts, PhaseTimer(progress))

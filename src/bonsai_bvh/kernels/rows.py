@@ -1,0 +1,107 @@
+"""In-place operations on reference rows: the ``lower, upper (R, 3)`` boxes and ``face (R,)`` ids
+that the partitioning builders (binned, Bonsai, BonsaiS) move around.
+
+Centroids are kept doubled (``lower + upper``) everywhere: comparisons and bounds need no
+multiplication by 0.5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .jit import kernel
+
+INF32 = np.float32(np.inf)
+
+
+@kernel
+def centroid_bounds(lower, upper, b, e, cb):
+    """``cb[0:3], cb[3:6]`` = bounds of (twice) the centroids of rows ``[b, e)``."""
+    l0 = l1 = l2 = INF32
+    u0 = u1 = u2 = -INF32
+    for i in range(b, e):
+        c0 = lower[i, 0] + upper[i, 0]
+        c1 = lower[i, 1] + upper[i, 1]
+        c2 = lower[i, 2] + upper[i, 2]
+        l0 = min(l0, c0)
+        l1 = min(l1, c1)
+        l2 = min(l2, c2)
+        u0 = max(u0, c0)
+        u1 = max(u1, c1)
+        u2 = max(u2, c2)
+    cb[0] = l0
+    cb[1] = l1
+    cb[2] = l2
+    cb[3] = u0
+    cb[4] = u1
+    cb[5] = u2
+
+
+@kernel
+def swap_rows(lower, upper, face, i, j):
+    """Exchange rows ``i`` and ``j`` of the three arrays."""
+    for c in range(3):
+        t = lower[i, c]
+        lower[i, c] = lower[j, c]
+        lower[j, c] = t
+        t = upper[i, c]
+        upper[i, c] = upper[j, c]
+        upper[j, c] = t
+    f = face[i]
+    face[i] = face[j]
+    face[j] = f
+
+
+@kernel
+def add_centroid(cb, lower, upper, i):
+    """Grow the centroid bounds ``cb`` (6 floats) by row ``i``."""
+    for c in range(3):
+        x = lower[i, c] + upper[i, c]
+        cb[c] = min(cb[c], x)
+        cb[3 + c] = max(cb[3 + c], x)
+
+
+@kernel
+def rows_box(lower, upper, b, e, box):
+    """``box[0:3], box[3:6]`` = union box of rows ``[b, e)``."""
+    for c in range(3):
+        box[c] = INF32
+        box[3 + c] = -INF32
+    for i in range(b, e):
+        for c in range(3):
+            box[c] = min(box[c], lower[i, c])
+            box[3 + c] = max(box[3 + c], upper[i, c])
+
+
+@kernel
+def clear_bounds(cb):
+    """Make the 6-float bounds ``cb`` empty."""
+    for c in range(3):
+        cb[c] = INF32
+        cb[3 + c] = -INF32
+
+
+@kernel
+def partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb):
+    """Hoare partition of rows ``[b, e)`` by doubled centroid: ``lower + upper < plane2`` on ``axis``
+    first. Returns the split position; the centroid bounds of the two sides are written to
+    ``left_cb`` and ``right_cb``."""
+    clear_bounds(left_cb)
+    clear_bounds(right_cb)
+    i = b
+    j = e - 1
+    while True:
+        while i <= j and lower[i, axis] + upper[i, axis] < plane2:
+            add_centroid(left_cb, lower, upper, i)
+            i += 1
+        while i <= j and lower[j, axis] + upper[j, axis] >= plane2:
+            add_centroid(right_cb, lower, upper, j)
+            j -= 1
+        if i >= j:
+            break
+        swap_rows(lower, upper, face, i, j)
+        add_centroid(left_cb, lower, upper, i)
+        add_centroid(right_cb, lower, upper, j)
+        i += 1
+        j -= 1
+    return i
