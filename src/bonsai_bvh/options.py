@@ -17,7 +17,9 @@ from . import _validate
 def option(default, doc: str, kind: str, low=None, high=None, choices=None, low_open=False):
     """A dataclass field with a documented default and a range check.
 
-    ``kind`` is ``"int"``, ``"float"``, ``"bool"``, ``"choice"`` or ``"threads"``.
+    ``kind`` is ``"int"``, ``"int_none"`` (None allowed), ``"float"``, ``"float_inf"`` (+inf
+    allowed), ``"bool"``, ``"choice"`` (one of ``choices``, or an int in ``[low, high]`` when ``low``
+    is given) or ``"threads"``.
     """
     return field(default=default, metadata={"doc": doc, "kind": kind, "low": low, "high": high,
                                             "choices": choices, "low_open": low_open})
@@ -51,7 +53,8 @@ def _check_field(f: dataclasses.Field, value):
         # A choice may also be a number where the field allows it (e.g. mini_tree_size="auto" or 4096).
         if isinstance(value, str):
             if value not in m["choices"]:
-                raise ValueError(f"{name} must be one of {list(m['choices'])} or a number, got {value!r}")
+                also = " or a number" if m["low"] is not None else ""
+                raise ValueError(f"{name} must be one of {list(m['choices'])}{also}, got {value!r}")
             return value
         if m["low"] is not None:
             return _validate.check_int(value, name, m["low"], m["high"])
@@ -148,3 +151,27 @@ class BonsaiOptions(BuildOptions):
                                       None, low_open=True)
     pruning_repeat: bool = option(False, "the authors' last variant: multiply the threshold by 0.4 until there "
                                   "are 10 times as many top-tree leaves as mini trees", "bool")
+
+
+@dataclass(frozen=True)
+class BonsaiSOptions(BonsaiOptions):
+    """BonsaiS (EG 2016): Bonsai whose midpoint partition splits triangles when the SAH says so."""
+
+    growth: float = option(0.2, "reference memory: triangles x (1 + growth) at first, and this much more room "
+                           "whenever splits do not fit (the slides' +20 %)", "float", 0.0, 10.0)
+    max_references: float = option(2.0, "hard cap on references, as a multiple of the triangle count; above it "
+                                   "no more triangles are split", "float", 1.0, 64.0)
+    split_mode: str = option("all", "'all': split every straddler of a group or none (the paper's two costs); "
+                             "'per_reference': decide each straddler on its own", "choice", None, None,
+                             choices=("all", "per_reference"))
+
+
+@dataclass(frozen=True)
+class SweepPreOptions(SweepOptions):
+    """SweepPre (EG 2016): BonsaiS's split partition as a pre-splitting pass, then full sweep SAH."""
+
+    mini_tree_size: int | str = option("auto", "the split partition stops at groups of this size "
+                                       "('auto': as for bonsai)", "choice", 2, 1 << 24, choices=("auto",))
+    growth: float = option(0.2, "as for bonsais", "float", 0.0, 10.0)
+    max_references: float = option(2.0, "as for bonsais", "float", 1.0, 64.0)
+    split_mode: str = option("all", "as for bonsais", "choice", None, None, choices=("all", "per_reference"))

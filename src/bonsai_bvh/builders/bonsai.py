@@ -39,7 +39,7 @@ from ..options import BonsaiOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from .sweep import gather_refs, pack_boxes, sort_axes, sweep_subtree, write_box
+from .sweep import pack_boxes, sort_axes, sweep_subtree, write_box
 
 
 def auto_mini_tree_size(n: int) -> int:
@@ -132,17 +132,38 @@ def sort_group(box, orders, b, e):
             orders[a, b + i] = b + local[i]
 
 
+@kernel
+def reorder_rows(lower, upper, face, order, b, e):
+    """Rows ``[b, e)`` rearranged so that row ``b + k`` holds the reference ``order[b + k]``."""
+    n = e - b
+    lo = np.empty((n, 3), np.float32)
+    hi = np.empty((n, 3), np.float32)
+    fc = np.empty(n, np.int32)
+    for k in range(n):
+        i = order[b + k]
+        for c in range(3):
+            lo[k, c] = lower[i, c]
+            hi[k, c] = upper[i, c]
+        fc[k] = face[i]
+    for k in range(n):
+        for c in range(3):
+            lower[b + k, c] = lo[k, c]
+            upper[b + k, c] = hi[k, c]
+        face[b + k] = fc[k]
+
+
 @parallel_kernel
-def build_mini_trees(box, groups, orders, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
-                     ct, ci, min_leaf, max_leaf):
-    """Sort and build the mini tree of every group in parallel; group ``[b, e)`` has its root at
-    pool slot ``2b``."""
+def build_mini_trees(lower, upper, face, box, groups, orders, p_lower, p_upper, p_first, p_count, areas, flag,
+                     tmp, ct, ci, min_leaf, max_leaf):
+    """Sort and build the mini tree of every group ``(b, e)`` in parallel, its root at pool slot
+    ``2b``; then put the group's rows in leaf order, so that leaves index rows."""
     for g in prange(groups.shape[0]):
         b, e = groups[g, 0], groups[g, 1]
         sort_group(box, orders, b, e)
         write_box(box, orders[0], b, e, p_lower, p_upper, 2 * b)
         sweep_subtree(box, orders, 2 * b, b, e, topdown.START, p_lower, p_upper, p_first, p_count,
                       areas, flag, tmp, ct, ci, min_leaf, max_leaf)
+        reorder_rows(lower, upper, face, orders[0], b, e)
 
 
 # ---------------------------------------------------------------- phase C: pruning
@@ -249,22 +270,24 @@ def top_tree(pool, promoted: np.ndarray, opts):
     return NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link
 
 
-def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, phase_a_name="partition") -> BuildResult:
-    """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows over the refs)
-    skips phase A: BonsaiS brings its own partition."""
-    n = refs.face.shape[0]
+def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, extra_stats=None) -> BuildResult:
+    """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) skips
+    phase A: BonsaiS brings its own partition, and its reference arrays may have gaps between the
+    groups (the pool then covers the whole capacity)."""
+    cap = refs.face.shape[0]
     lower, upper, face = refs
+    n = cap if groups is None else int((groups[:, 1] - groups[:, 0]).sum())
     t = auto_mini_tree_size(n) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
     if groups is None:
-        with timer.phase(phase_a_name):
+        with timer.phase("partition"):
             groups = midpoint_groups(lower, upper, face, t)
     with timer.phase("mini trees"), topdown.dynamic_schedule():
-        orders = np.empty((3, n), np.int32)
-        pool = new_pool(2 * n - 1)
-        by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
         box = pack_boxes(lower, upper)
-        build_mini_trees(box, by_size, orders, *pool, np.empty(n, np.float32), np.empty(n, np.uint8),
-                         np.empty(n, np.int32), *opts.cost_args())
+        orders = np.empty((3, cap), np.int32)
+        pool = new_pool(2 * cap - 1)
+        by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
+        build_mini_trees(lower, upper, face, box, by_size, orders, *pool, np.empty(cap, np.float32),
+                         np.empty(cap, np.uint8), np.empty(cap, np.int32), *opts.cost_args())
     with timer.phase("pruning"):
         roots = np.ascontiguousarray(2 * groups[:, 0])
         thr, rounds = choose_pruning(pool, roots, float(opts.pruning_threshold), bool(opts.pruning_repeat))
@@ -275,14 +298,13 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, phase_a
     with timer.phase("top tree"):
         head = top_tree(pool, promoted, opts)
         free_slots(pool.count, deleted, promoted)
-    with timer.phase("gather"):
-        leaf_refs = References(*gather_refs(lower, upper, face, orders[0]))
     sizes = groups[:, 1] - groups[:, 0]
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
-             "top_tree_leaves": int(k), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds)}
-    return BuildResult(pool, -1, leaf_refs, timer.phases, stats, head=head)
+             "top_tree_leaves": int(k), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
+             **(extra_stats or {})}
+    return BuildResult(pool, -1, References(lower, upper, face), timer.phases, stats, head=head)
 
 
 @register_builder("bonsai", BonsaiOptions, summary="Bonsai mini trees: midpoint partition, parallel sweep SAH "
