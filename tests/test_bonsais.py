@@ -1,0 +1,134 @@
+"""BonsaiS and SweepPre specifics: split pieces are conservative and cover their triangles, the
+reference cap holds, memory grows when it must, and splitting pays where sizes mix.
+(Hits against brute force, invariants, degenerate inputs and determinism: test_builders.py,
+test_adversarial.py, test_real_scenes.py.)"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import mixed_mesh, rays_at, triangle_soup
+from reference import brute_force_closest
+
+import bonsai_bvh
+from bonsai_bvh.kernels.clip import split_reference
+
+SPLITTERS = ["bonsais", "sweep_pre"]
+
+
+def _sample_triangle(tri, k, rng):
+    """``k`` points on the triangle ``(3, 3)``, corners and edge midpoints included."""
+    u = rng.random((k, 2))
+    u = np.where(u.sum(1, keepdims=True) > 1, 1 - u, u)
+    pts = tri[0] + u[:, :1] * (tri[1] - tri[0]) + u[:, 1:] * (tri[2] - tri[0])
+    return np.concatenate([pts, tri, (tri + np.roll(tri, 1, axis=0)) / 2])
+
+
+def test_split_reference_is_conservative_and_exact():
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        v = (rng.standard_normal((3, 3)) * rng.choice([1e-3, 1.0, 1e3])).astype(np.float32)
+        f = np.array([[0, 1, 2]], np.int32)
+        lo, hi = v.min(0), v.max(0)
+        # the reference may already be a clipped part: shrink its box at random
+        rlo = (lo + (hi - lo) * rng.random(3) * 0.3).astype(np.float32)
+        rhi = (hi - (hi - lo) * rng.random(3) * 0.3).astype(np.float32)
+        axis = int(rng.integers(3))
+        p = np.float32(rlo[axis] + (rhi[axis] - rlo[axis]) * rng.random())
+        out = np.empty((2, 6), np.float32)
+        lok, rok = split_reference(v, f, 0, axis, p, rlo, rhi, out)
+        for s, ok in ((0, lok), (1, rok)):
+            if ok:
+                assert (out[s, :3] >= rlo).all() and (out[s, 3:] <= rhi).all()  # inside the parent reference
+                assert (out[s, :3] >= lo).all() and (out[s, 3:] <= hi).all()  # inside the triangle's box
+                assert (out[s, 3 + axis] <= p) if s == 0 else (out[s, axis] >= p)
+        # every point of the triangle inside the parent box lies in the piece of its side
+        pts = _sample_triangle(v.astype(np.float64), 200, rng)
+        inside = ((pts >= rlo) & (pts <= rhi)).all(1)
+        for q in pts[inside]:
+            side = 0 if q[axis] <= p else 1
+            ok = lok if side == 0 else rok
+            assert ok, "a part holding triangle points was reported empty"
+            assert (q >= out[side, :3]).all() and (q <= out[side, 3:]).all()
+
+
+@pytest.mark.parametrize("method", SPLITTERS)
+def test_pieces_cover_every_triangle(method):
+    v, f = mixed_mesh(seed=2)
+    bvh = bonsai_bvh.build(v, f, method=method)
+    assert bvh.n_references > bvh.n_triangles, "this scene needs splitting"
+    assert bvh.check() == []  # includes: every piece inside its triangle's box, every face referenced
+    rng = np.random.default_rng(1)
+    order = np.argsort(bvh.prim_ids, kind="stable")
+    starts = np.searchsorted(bvh.prim_ids[order], np.arange(len(f)))
+    ends = np.searchsorted(bvh.prim_ids[order], np.arange(len(f)), side="right")
+    for face in np.flatnonzero(ends - starts > 1):
+        refs = order[starts[face]:ends[face]]
+        pts = _sample_triangle(v[f[face]].astype(np.float64), 60, rng)
+        covered = np.zeros(len(pts), bool)
+        for r in refs:
+            covered |= ((pts >= bvh.ref_lower[r]) & (pts <= bvh.ref_upper[r])).all(1)
+        assert covered.all(), f"face {face}: {(~covered).sum()} points of its triangle in none of its pieces"
+
+
+@pytest.mark.parametrize("method", SPLITTERS)
+@pytest.mark.parametrize("cap", [1.0, 1.01, 1.1, 2.0])
+def test_reference_cap_holds(method, cap):
+    v, f = mixed_mesh(seed=3)
+    bvh = bonsai_bvh.build(v, f, method=method, max_references=cap, mini_tree_size=16)
+    assert bvh.n_references <= int(np.floor(cap * len(f)))
+    assert bvh.check() == []
+    if cap == 1.0:
+        assert bvh.n_references == len(f)
+
+
+@pytest.mark.parametrize("method", SPLITTERS)
+def test_memory_grows_when_splits_do_not_fit(method):
+    v, f = mixed_mesh(seed=6)
+    bvh = bonsai_bvh.build(v, f, method=method, growth=0.0, mini_tree_size=8)
+    st = bvh.build_stats
+    assert st["growths"] >= 1 and bvh.n_references > len(f)
+    assert st["reference_capacity"] >= bvh.n_references
+    assert st["peak_reference_bytes"] >= st["reference_capacity"] * 28
+    o, d = rays_at(v, 150, seed=8)
+    rt, rf, _, _ = brute_force_closest(v, f, o, d)
+    hits = bvh.intersect(o, d)
+    np.testing.assert_array_equal(hits.face, rf)
+    np.testing.assert_array_equal(hits.t, rt)
+
+
+@pytest.mark.parametrize("mode", ["all", "per_reference"])
+def test_split_modes(mode):
+    v, f = mixed_mesh(seed=7)
+    bvh = bonsai_bvh.build(v, f, method="bonsais", split_mode=mode)
+    assert bvh.check() == []
+    o, d = rays_at(v, 150, seed=9)
+    rt, rf, _, _ = brute_force_closest(v, f, o, d)
+    np.testing.assert_array_equal(bvh.intersect(o, d).face, rf)
+
+
+def test_splitting_pays_on_mixed_sizes():
+    """The paper's point: big and small triangles don't mix well; splitting improves the tree."""
+    v, f = mixed_mesh(seed=1)
+    plain = bonsai_bvh.build(v, f, method="bonsai").sah()
+    split = bonsai_bvh.build(v, f, method="bonsais")
+    assert split.n_references > len(f) and split.sah() < plain
+    assert bonsai_bvh.build(v, f, method="sweep_pre").sah() < bonsai_bvh.build(v, f, method="sweep").sah()
+
+
+def test_no_splits_where_nothing_straddles():
+    """A regular grid of small, separated triangles: the SAH never asks for a split."""
+    g = np.stack(np.meshgrid(np.arange(20), np.arange(20), np.arange(20), indexing="ij"), -1).reshape(-1, 3)
+    base = np.array([[0, 0, 0], [0.3, 0, 0], [0, 0.3, 0.1]])
+    v = (g[:, None, :] + base[None]).reshape(-1, 3).astype(np.float32)
+    f = np.arange(len(v), dtype=np.int32).reshape(-1, 3)
+    bvh = bonsai_bvh.build(v, f, method="bonsais", mini_tree_size=64)
+    assert bvh.n_references == len(f)
+
+
+@pytest.mark.parametrize("kw, exc", [(dict(growth=-0.1), ValueError), (dict(max_references=0.5), ValueError),
+                                     (dict(split_mode="some"), ValueError), (dict(split_mode=3), ValueError)])
+def test_bonsais_option_checks(kw, exc):
+    v, f = triangle_soup(10)
+    with pytest.raises(exc):
+        bonsai_bvh.build(v, f, method="bonsais", **kw)
