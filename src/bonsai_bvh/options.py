@@ -175,3 +175,25 @@ class SweepPreOptions(SweepOptions):
     growth: float = option(0.2, "as for bonsais", "float", 0.0, 10.0)
     max_references: float = option(2.0, "as for bonsais", "float", 1.0, 64.0)
     split_mode: str = option("all", "as for bonsais", "choice", None, None, choices=("all", "per_reference"))
+
+
+@dataclass(frozen=True)
+class SBVHOptions(BinnedOptions):
+    """SBVH (Stich, Friedrich, Dietrich 2009), the paper's BinnedS: binned object splits and, where
+    the object split's children overlap, binned spatial splits with triangles clipped into the bins."""
+
+    spatial_bins: int = option(16, "bins per axis for spatial splits (Embree uses 16)", "int", 2, 256)
+    alpha: float = option(1e-5, "try a spatial split when the best object split's children overlap by at "
+                          "least alpha times the root's area (Stich et al.'s 1e-5)", "float", 0.0, 1.0)
+    max_references: float = option(2.0, "budget: references at most this multiple of the triangle count",
+                                   "float", 1.0, 64.0)
+    unsplitting: bool = option(True, "reference unsplitting: keep a straddler whole on one side when that "
+                               "is cheaper than splitting it", "bool")
+
+
+@dataclass(frozen=True)
+class BinnedPreOptions(BinnedOptions):
+    """Embree-style pre-splitting (the paper's BinnedPre), then binned SAH."""
+
+    presplit_factor: float = option(1.5, "reference budget as a multiple of the triangle count (Embree 2.7: 1.5)",
+                                    "float", 1.0, 64.0)

@@ -4,4 +4,4 @@ Each module registers its builder with ``registry.register_builder``; the order 
 order of ``bonsai_bvh.methods()`` (and of the CLI's tables).
 """
 
-from . import sweep, binned, bonsai, bonsais, sweep_pre  # noqa: F401  (registration)
+from . import sweep, binned, bonsai, bonsais, sweep_pre, presplit, sbvh  # noqa: F401  (registration)
