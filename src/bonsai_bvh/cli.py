@@ -1,4 +1,4 @@
-"""The ``bonsai-bvh`` command line: ``demo``, ``info``, ``build``, ``render``, ``methods``.
+"""The ``bonsai-bvh`` command line: ``demo``, ``info``, ``build``, ``render``, ``bench``, ``methods``.
 
 It calls the public API only. A ``MESH`` argument is a file ``load_mesh`` reads (.obj .ply .stl
 .off .glb .gltf, optionally .gz, or an instance .json) or the word ``demo`` for the built-in scene.
@@ -206,6 +206,50 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _scene_paths(items):
+    """Scene arguments: files, folders (every mesh in them), or 'demo'."""
+    from .io import SUPPORTED_SUFFIXES
+
+    out = []
+    for it in items:
+        p = Path(it)
+        if it == "demo":
+            out.append("demo")
+        elif p.is_dir():
+            out += sorted(str(q) for q in p.iterdir()
+                          if any(q.name.lower().endswith(s) or q.name.lower().endswith(s + ".gz")
+                                 for s in SUPPORTED_SUFFIXES))
+        elif p.exists():
+            out.append(str(p))
+        else:
+            raise FileNotFoundError(f"{it}: no such scene file or folder")
+    return out
+
+
+def cmd_bench(args) -> int:
+    from .api import methods
+    from .bench import suite
+    from .bench.report import table
+    from .progress import prepare_kernels
+
+    chosen = args.methods.split(",") if args.methods else methods()
+    for m in chosen:
+        if m not in methods():
+            raise ValueError(f"unknown method {m!r}; valid methods: {', '.join(methods())}")
+    peers = [p for p in args.peers.split(",") if p] if args.peers else []
+    threads = [int(t) for t in args.threads.split(",")]
+    paths = _scene_paths(args.scenes)
+    prepare_kernels(chosen)
+    res = suite.run(paths, chosen, peers, threads, out_dir=args.out, repeats=args.repeats,
+                    trace_repeats=args.trace_repeats, size=args.size[0], memory=not args.no_memory)
+    for sc in res["scenes"]:
+        print()
+        print(table(sc))
+    print(f"\nwrote {Path(args.out) / 'bench.json'}" + (f" and {len(res.get('plots', []))} plots" if res.get("plots") else
+                                                        " (no plots: matplotlib is not installed)"))
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -249,6 +293,19 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--size", type=_size, default=(1024, 1024))
     sp.add_argument("--width", type=int, choices=(2, 4, 8), default=4, help="BVH width traced")
     sp.set_defaults(func=cmd_render)
+
+    sp = sub.add_parser("bench", help="every method and peer on the same scenes and rays: times, SAH, memory, rays/s")
+    sp.add_argument("scenes", nargs="+", help="mesh files, folders of meshes, or 'demo'")
+    sp.add_argument("--methods", help="comma-separated methods (default: all)")
+    sp.add_argument("--peers", default="embree,open3d,mitsuba",
+                    help="comma-separated peers (default embree,open3d,mitsuba; '' for none)")
+    sp.add_argument("--threads", default="1,2", help="thread counts (default 1,2)")
+    sp.add_argument("--out", default="bench-out", help="folder for bench.json and the plots")
+    sp.add_argument("--repeats", type=int, default=5, help="timed builds after the warm-up (median)")
+    sp.add_argument("--trace-repeats", type=int, default=3, help="timed traces per ray set (median)")
+    sp.add_argument("--size", type=_size, default=(1024, 1024), help="primary rays: size x size (default 1024)")
+    sp.add_argument("--no-memory", action="store_true", help="skip the peak-memory child processes")
+    sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("methods", help="list the builders and their options")
     sp.set_defaults(func=cmd_methods)

@@ -1,0 +1,259 @@
+"""The benchmark behind ``bonsai-bvh bench``: every method and every installed peer on the same
+scenes and the same rays, in one run (DESIGN.md section 5).
+
+Per scene:
+
+* **Rays**, made once and shared by everyone: primary rays of a ``size`` x ``size`` pinhole camera
+  framing the scene; from their hits, ambient-occlusion rays (cosine-distributed, length
+  ``ao_radius`` x the scene diagonal) and diffuse bounce rays (cosine-distributed, unbounded). Each
+  set is traced for the closest hit and for any hit (occlusion).
+* **Per method and thread count**: a warm-up build (JIT excluded), then the median of ``repeats``
+  builds with the time of each phase; SAH, references per triangle, nodes, depth, bytes; the
+  throughput of each ray set (median of ``trace_repeats``); the hits compared with the first
+  peer's (or the first method's) on the same rays.
+* **Peak memory** of one build per method in a child process (``bench/memory.py``): its peak
+  resident set above the resident set before the build, plus what Python's allocators saw.
+* **Peers** (``bench/peers.py``) built and traced on the same rays with the same thread counts;
+  skipped peers are listed with the reason.
+
+Results are returned as a dict (written as JSON with the machine's description), printed as a
+table, and drawn as PNG plots (matplotlib, when installed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..rays import frame_scene, random_rays, secondary_rays
+
+RAY_SETS = ("primary", "ao", "diffuse")
+
+
+def machine() -> dict:
+    """What the numbers came from."""
+    import numba
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = None
+    try:
+        mem = int(Path("/proc/meminfo").read_text().split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "memory_bytes": mem, "python": platform.python_version(),
+            "numpy": np.__version__, "numba": numba.__version__, "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "platform": platform.platform(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+def make_rays(mesh, size: int, ao_radius: float, seed: int = 7) -> dict:
+    """The shared ray sets: ``{name: (origins, directions, t_max)}``."""
+    from ..api import build
+
+    lo, hi = mesh.bounds()
+    diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
+    o, d = frame_scene(lo, hi, size, size).rays()
+    ref = build(mesh, method="binned")
+    hits = ref.intersect(o, d)
+    rng = np.random.default_rng(seed)
+    so, sd, _ = secondary_rays(mesh.vertices, mesh.faces, o, d, hits, rng, offset=1e-5 * diag)
+    if len(so) == 0:  # nothing hit: fall back to random rays inside the box
+        so, sd = random_rays(lo, hi, len(o), rng)
+    bo, bd, _ = secondary_rays(mesh.vertices, mesh.faces, o, d, hits, rng, offset=1e-5 * diag)
+    if len(bo) == 0:
+        bo, bd = random_rays(lo, hi, len(o), rng)
+    return {"primary": (o, d, np.float32(np.inf)), "ao": (so, sd, np.float32(ao_radius * diag)),
+            "diffuse": (bo, bd, np.float32(np.inf)), "diag": diag}
+
+
+def _median_time(fn, repeats: int) -> float:
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def compare_hits(t_a, f_a, t_b, f_b, diag: float) -> dict:
+    """Disagreements between two tracers on the same rays: ``hit_miss`` (one hits, the other not),
+    ``distance`` (both hit, |dt| > 1e-4 of the scene diagonal), ``face`` (another face at the same t:
+    coplanar or edge ties), as fractions of the rays."""
+    n = max(len(f_a), 1)
+    ha, hb = f_a >= 0, f_b >= 0
+    both = ha & hb
+    with np.errstate(invalid="ignore"):  # inf - inf where both miss
+        far = both & (np.abs(t_a.astype(np.float64) - t_b) > 1e-4 * diag)
+    return {"hit_miss": float((ha != hb).sum() / n), "distance": float(far.sum() / n),
+            "face": float((both & ~far & (f_a != f_b)).sum() / n)}
+
+
+def _trace_ours(bvh, rays, threads, repeats):
+    out = {}
+    for name in RAY_SETS:
+        o, d, tmax = rays[name]
+        hits = bvh.intersect(o, d, t_max=tmax, n_threads=threads)
+        occ = bvh.occluded(o, d, t_max=tmax, n_threads=threads)
+        out[name] = {"closest_rays_per_s": len(o) / _median_time(
+                         lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads), repeats),
+                     "any_rays_per_s": len(o) / _median_time(
+                         lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads), repeats),
+                     "_hits": (hits.t, hits.face), "_occ": occ}
+    return out
+
+
+def _trace_peer(peer, rays, threads, repeats):
+    out = {}
+    for name in RAY_SETS:
+        o, d, tmax = rays[name]
+        t, f = peer.intersect(o, d, threads=threads)
+        if np.isfinite(tmax):
+            f = np.where(t <= tmax, f, -1).astype(np.int32)
+            t = np.where(t <= tmax, t, np.inf).astype(np.float32)
+        occ = peer.occluded(o, d, tmax, threads=threads)
+        out[name] = {"closest_rays_per_s": len(o) / _median_time(lambda: peer.intersect(o, d, threads=threads), repeats),
+                     "any_rays_per_s": len(o) / _median_time(lambda: peer.occluded(o, d, tmax, threads=threads),
+                                                               repeats),
+                     "_hits": (t, f), "_occ": occ}
+    return out
+
+
+def memory_of(scene_path: str, method: str | None, threads: int, peer: str | None = None, timeout: float = 1800):
+    """Peak memory of one build in a child process (``bench/memory.py``); None when it failed."""
+    cmd = [sys.executable, "-m", "bonsai_bvh.bench.memory", scene_path, "--threads", str(threads)]
+    cmd += ["--peer", peer] if peer else ["--method", method]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        if r.returncode != 0:
+            return {"error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"}
+        return json.loads(r.stdout.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, json.JSONDecodeError, IndexError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def _public(d: dict) -> dict:
+    return {k: v for k, v in d.items() if not k.startswith("_")}
+
+
+def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, size=1024, ao_radius=0.1,
+                memory=True, log=print) -> dict:
+    """Benchmark one scene (see the module docstring); returns its results as a dict."""
+    from ..api import build
+    from ..io import load_mesh
+    from ..scenes import demo
+    from .peers import PEERS
+
+    mesh = demo() if path == "demo" else load_mesh(path)
+    rays = make_rays(mesh, size, ao_radius)
+    diag = rays["diag"]
+    scene = {"scene": Path(path).name, "path": str(path), "triangles": mesh.n_triangles,
+             "rays": {k: int(len(rays[k][0])) for k in RAY_SETS}, "ao_length": float(rays["ao"][2]),
+             "methods": [], "peers": [], "skipped_peers": {}}
+    log(f"{scene['scene']}: {mesh.n_triangles:,} triangles; rays: "
+        + ", ".join(f"{k} {v:,}" for k, v in scene["rays"].items()))
+    reference = None  # (name, traces) the others are compared with
+    for name in peers:
+        cls = PEERS.get(name)
+        if cls is None:
+            scene["skipped_peers"][name] = f"unknown peer; known: {', '.join(PEERS)}"
+            continue
+        ok, why = cls.available()
+        if not ok:
+            scene["skipped_peers"][name] = why
+            log(f"  peer {name} skipped: {why}")
+            continue
+        peer = cls()
+        try:
+            peer.build(mesh.vertices, mesh.faces)
+            b = float(np.median([peer.build(mesh.vertices, mesh.faces) for _ in range(repeats)]))
+            for t in threads:
+                tr = _trace_peer(peer, rays, t, trace_repeats)
+                row = {"peer": name, "description": cls.description, "threads": t, "build_seconds": b,
+                       "traces": {k: _public(v) for k, v in tr.items()}}
+                if reference is None:
+                    reference = (name, tr)
+                else:
+                    row["mismatch"] = {k: compare_hits(*tr[k]["_hits"], *reference[1][k]["_hits"], diag)
+                                       for k in RAY_SETS}
+                scene["peers"].append(row)
+                log(f"  {name:>10} t={t} build {b * 1e3:8.1f} ms  " + "  ".join(
+                    f"{k} {row['traces'][k]['closest_rays_per_s'] / 1e6:6.2f}/{row['traces'][k]['any_rays_per_s'] / 1e6:6.2f}"
+                    for k in RAY_SETS) + " Mrays/s (closest/any)")
+            if memory:
+                scene.setdefault("peer_memory", {})[name] = memory_of(path, None, max(threads), peer=name)
+        except Exception as exc:  # a peer failing must not lose the other results
+            scene["skipped_peers"][name] = f"failed: {type(exc).__name__}: {exc}"
+            log(f"  peer {name} failed: {exc}")
+    for m in methods:
+        for t in threads:
+            build(mesh, method=m, n_threads=t)  # warm-up (JIT compilation excluded)
+            builds = [build(mesh, method=m, n_threads=t) for _ in range(repeats)]
+            bvh = builds[-1]
+            st = bvh.stats()
+            phases = {k: float(np.median([b.phases.get(k, 0.0) for b in builds])) for k in bvh.phases}
+            tr = _trace_ours(bvh, rays, t, trace_repeats)
+            row = {"method": m, "threads": t, "build_seconds": float(np.median([b.build_seconds for b in builds])),
+                   "build_seconds_all": [b.build_seconds for b in builds], "phases": phases,
+                   "sah": st["sah"], "references": st["references"], "references_per_triangle": st["references_per_triangle"],
+                   "nodes": st["nodes"], "depth": st["depth"], "bytes": st["bytes"], "builder": st["builder"],
+                   "traces": {k: _public(v) for k, v in tr.items()}}
+            if reference is None:
+                reference = (m, tr)
+            else:
+                row["mismatch"] = {k: compare_hits(*tr[k]["_hits"], *reference[1][k]["_hits"], diag) for k in RAY_SETS}
+                row["occluded_mismatch"] = {k: float((tr[k]["_occ"] != reference[1][k]["_occ"]).mean())
+                                            for k in RAY_SETS}
+            row["compared_with"] = reference[0]
+            scene["methods"].append(row)
+            log(f"  {m:>10} t={t} build {row['build_seconds'] * 1e3:8.1f} ms  SAH {row['sah']:8.2f}  "
+                f"refs {row['references_per_triangle']:5.3f}  " + "  ".join(
+                    f"{k} {row['traces'][k]['closest_rays_per_s'] / 1e6:6.2f}/{row['traces'][k]['any_rays_per_s'] / 1e6:6.2f}"
+                    for k in RAY_SETS))
+        if memory:
+            mem = memory_of(path, m, max(threads))
+            for row in scene["methods"]:
+                if row["method"] == m:
+                    row["memory"] = mem
+            if mem and mem.get("peak_rss_bytes") is not None:
+                log(f"  {m:>10} peak memory of the build: {mem['peak_rss_bytes'] / 2**20:8.1f} MiB "
+                    f"(traced {mem['traced_peak_bytes'] / 2**20:.1f} MiB)")
+    scene["reference_tracer"] = reference[0] if reference else None
+    return scene
+
+
+def run(paths, methods, peers, threads, out_dir=None, log=print, **kw) -> dict:
+    """Benchmark every scene; write ``bench.json`` and the plots into ``out_dir``."""
+    out = {"machine": machine(), "argv": sys.argv, "methods": list(methods), "peers": list(peers),
+           "threads": list(threads), "settings": {k: v for k, v in kw.items() if k != "log"}, "scenes": []}
+    out_dir = Path(out_dir) if out_dir else None
+    if out_dir:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    for p in paths:
+        out["scenes"].append(bench_scene(p, methods, peers, threads, log=log, **kw))
+        if out_dir:  # after every scene: an interrupted run keeps what it measured
+            _write_json(out_dir / "bench.json", out)
+    if out_dir:
+        from .plots import plot_all
+
+        out["plots"] = [str(x) for x in plot_all(out, out_dir)]
+        _write_json(out_dir / "bench.json", out)
+    return out
+
+
+def _write_json(path: Path, data):
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=float))
+    os.replace(tmp, path)
