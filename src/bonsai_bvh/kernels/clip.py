@@ -37,88 +37,75 @@ def _up(x):
 
 
 @kernel
+def _vertex(vertices, i, axis):
+    x = np.float64(vertices[i, 0])
+    y = np.float64(vertices[i, 1])
+    z = np.float64(vertices[i, 2])
+    return x, y, z, (x if axis == 0 else (y if axis == 1 else z))
+
+
+@kernel
+def _side_box(lx, ly, lz, hx, hy, hz, s, axis, p, ref_lo, ref_hi, out):
+    """Write one part's box (float64 bounds, rounded outwards, clipped to the reference box and to
+    its side of the plane) into ``out[s]``; returns whether it is non-empty."""
+    lo = (lx, ly, lz)
+    hi = (hx, hy, hz)
+    ok = True
+    for c in range(3):
+        if lo[c] > hi[c]:  # no vertex on this side
+            out[s, c] = F32_INF
+            out[s, 3 + c] = -F32_INF
+            ok = False
+            continue
+        l32 = max(_down(lo[c]), ref_lo[c])
+        h32 = min(_up(hi[c]), ref_hi[c])
+        if c == axis:
+            if s == 0:
+                h32 = min(h32, p)
+            else:
+                l32 = max(l32, p)
+        out[s, c] = l32
+        out[s, 3 + c] = h32
+        if l32 > h32:
+            ok = False
+    return ok
+
+
+@kernel
 def split_reference(vertices, faces, face, axis, p, ref_lo, ref_hi, out):
     """Split the reference of triangle ``face`` with box ``ref_lo, ref_hi`` (two ``(3,)`` float32
     arrays) at ``x[axis] = p`` (float32).
 
     Writes ``out[0]`` (the part below, ``x <= p``) and ``out[1]`` (above) as 6 floats each
     (lower xyz, upper xyz). Returns ``(left_ok, right_ok)``: whether each part is non-empty.
+    (Scalar accumulators: no allocation per call.)
     """
-    lo = np.empty((2, 3), np.float64)
-    hi = np.empty((2, 3), np.float64)
-    for s in range(2):
-        for c in range(3):
-            lo[s, c] = np.inf
-            hi[s, c] = -np.inf
+    inf = np.inf
+    l0x = l0y = l0z = inf  # part below
+    h0x = h0y = h0z = -inf
+    l1x = l1y = l1z = inf  # part above
+    h1x = h1y = h1z = -inf
     pd = np.float64(p)
     for k in range(3):
-        ia = faces[face, k]
-        ib = faces[face, (k + 1) % 3]
-        a0 = np.float64(vertices[ia, 0])
-        a1 = np.float64(vertices[ia, 1])
-        a2 = np.float64(vertices[ia, 2])
-        b0 = np.float64(vertices[ib, 0])
-        b1 = np.float64(vertices[ib, 1])
-        b2 = np.float64(vertices[ib, 2])
-        av = a0 if axis == 0 else (a1 if axis == 1 else a2)
-        bv = b0 if axis == 0 else (b1 if axis == 1 else b2)
+        ax, ay, az, av = _vertex(vertices, faces[face, k], axis)
+        bx, by, bz, bv = _vertex(vertices, faces[face, (k + 1) % 3], axis)
         # the vertex goes to the side(s) it lies on
         if av <= pd:
-            lo[0, 0] = min(lo[0, 0], a0)
-            lo[0, 1] = min(lo[0, 1], a1)
-            lo[0, 2] = min(lo[0, 2], a2)
-            hi[0, 0] = max(hi[0, 0], a0)
-            hi[0, 1] = max(hi[0, 1], a1)
-            hi[0, 2] = max(hi[0, 2], a2)
+            l0x, l0y, l0z = min(l0x, ax), min(l0y, ay), min(l0z, az)
+            h0x, h0y, h0z = max(h0x, ax), max(h0y, ay), max(h0z, az)
         if av >= pd:
-            lo[1, 0] = min(lo[1, 0], a0)
-            lo[1, 1] = min(lo[1, 1], a1)
-            lo[1, 2] = min(lo[1, 2], a2)
-            hi[1, 0] = max(hi[1, 0], a0)
-            hi[1, 1] = max(hi[1, 1], a1)
-            hi[1, 2] = max(hi[1, 2], a2)
+            l1x, l1y, l1z = min(l1x, ax), min(l1y, ay), min(l1z, az)
+            h1x, h1y, h1z = max(h1x, ax), max(h1y, ay), max(h1z, az)
         # an edge crossing the plane adds its intersection point to both sides
         if (av < pd and bv > pd) or (av > pd and bv < pd):
             t = (pd - av) / (bv - av)
-            q0 = a0 + t * (b0 - a0)
-            q1 = a1 + t * (b1 - a1)
-            q2 = a2 + t * (b2 - a2)
-            if axis == 0:
-                q0 = pd
-            elif axis == 1:
-                q1 = pd
-            else:
-                q2 = pd
-            for s in range(2):
-                lo[s, 0] = min(lo[s, 0], q0)
-                lo[s, 1] = min(lo[s, 1], q1)
-                lo[s, 2] = min(lo[s, 2], q2)
-                hi[s, 0] = max(hi[s, 0], q0)
-                hi[s, 1] = max(hi[s, 1], q1)
-                hi[s, 2] = max(hi[s, 2], q2)
-    left_ok = True
-    right_ok = True
-    for s in range(2):
-        ok = True
-        for c in range(3):
-            if lo[s, c] > hi[s, c]:  # no vertex on this side
-                ok = False
-                out[s, c] = F32_INF
-                out[s, 3 + c] = -F32_INF
-                continue
-            l32 = max(_down(lo[s, c]), ref_lo[c])
-            h32 = min(_up(hi[s, c]), ref_hi[c])
-            if c == axis:
-                if s == 0:
-                    h32 = min(h32, p)
-                else:
-                    l32 = max(l32, p)
-            out[s, c] = l32
-            out[s, 3 + c] = h32
-            if l32 > h32:
-                ok = False
-        if s == 0:
-            left_ok = ok
-        else:
-            right_ok = ok
+            qx = pd if axis == 0 else ax + t * (bx - ax)
+            qy = pd if axis == 1 else ay + t * (by - ay)
+            qz = pd if axis == 2 else az + t * (bz - az)
+            l0x, l0y, l0z = min(l0x, qx), min(l0y, qy), min(l0z, qz)
+            h0x, h0y, h0z = max(h0x, qx), max(h0y, qy), max(h0z, qz)
+            l1x, l1y, l1z = min(l1x, qx), min(l1y, qy), min(l1z, qz)
+            h1x, h1y, h1z = max(h1x, qx), max(h1y, qy), max(h1z, qz)
+    left_ok = _side_box(l0x, l0y, l0z, h0x, h0y, h0z, 0, axis, p, ref_lo, ref_hi, out)
+    right_ok = _side_box(l1x, l1y, l1z, h1x, h1y, h1z, 1, axis, p, ref_lo, ref_hi, out)
     return left_ok, right_ok
