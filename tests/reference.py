@@ -78,6 +78,8 @@ def watertight_all(tri, o, d, t_min, t_max):
         uu = v * rcp
         vv = w * rcp
     ok &= (t >= f32(t_min)) & (t <= f32(t_max))
+    if t_min >= 0:
+        ok &= ~np.signbit(t)  # -0.0: a hit behind the origin rounded to zero
     return ok, t, uu, vv
 
 

@@ -1,2 +1,875 @@
 """SBVH: spatial splits in a binned SAH builder (Stich, Friedrich, Dietrich, "Spatial Splits in
-Bounding Volume Hierarchies", HPG 2009); the paper's BinnedS. (Being written.)"""
+Bounding Volume Hierarchies", HPG 2009); the paper's BinnedS.
+
+Top down; at every node (``split_node``):
+
+1. the best **object split**: binned SAH over the reference centroids (the kernels of
+   ``binned.py``: ``n_bins`` bins, fewer on small nodes);
+2. when the two children of that split overlap by at least ``alpha * A(root)`` (half area of the
+   intersection box; Stich et al.'s lambda test; no object split at all counts as overlapping)
+   and the node's slice has free rows, the best **spatial split**: ``spatial_bins`` equal bins
+   over the node's box (not the centroid bounds) on every axis (``min(spatial_bins, max(4, n))`` on
+   nodes of ``n < spatial_bins`` references). Each reference enters the bin of its lower bound,
+   leaves from the bin of its upper bound and grows every bin in between by the box of its
+   triangle's part inside it (``chop_into_bins``); a sweep over the bin planes gives the cheapest
+   ``A_L N_L + A_R N_R``;
+3. the cheaper of the two, then the leaf rule of ``kernels/sah.py``;
+4. a spatial split is carried out with **reference unsplitting** (Stich et al. section 4.4):
+   references wholly on one side go there; each straddler is split in two (``clip_box``) unless
+   keeping it whole on the left or on the right is cheaper, judged against the children of the
+   split with every straddler duplicated: ``A(B1 u B) N1 + A(B2) (N2 - 1)`` and
+   ``A(B1) (N1 - 1) + A(B2 u B) N2`` against ``A(B1) N1 + A(B2) N2``. On Crytek Sponza this gives
+   an SAH of 62.7 with 1.174 references per triangle, against 62.9 with 1.183 without unsplitting
+   (Aila & Laine's sequential variant, which judges each straddler against the sets built so far,
+   was 0.6 worse than this one). The exact cost of the resulting partition is compared with the
+   object split once more; a spatial split that would leave a side empty, or got dearer than the
+   object split, is dropped;
+5. no valid split above ``max_leaf_size``: split at the median, as ``binned`` does.
+
+A reference's side of a plane is decided by the spatial bins of its bounds (``bin_index``: wholly
+left when its upper bound's bin is below the plane, wholly right when its lower bound's bin is at
+or above it, else straddling), in the sweep and in the partition alike, so their counts agree.
+The bins' boxes only estimate the SAH and are computed in float32; the references a split creates
+are clipped exactly: the triangle's polygon is cut at the plane (crossing points in float64,
+rounded outwards to float32) and intersected with the reference's box, so a piece always holds
+the part of the triangle it stands for and never grows beyond its parent reference.
+
+**Memory: slices with free rows.** One set of reference arrays of ``floor(max_references * F)``
+rows holds everything; this is the budget, so the total never exceeds it. Each work item owns a
+contiguous slice ``[b, b + cap)`` with its ``n`` references first and ``cap - n`` free rows behind
+(the root: all ``F`` references, the whole capacity). A spatial split is tried only where the
+slice has free rows and duplicates only while they fit (the remaining straddlers are kept whole
+on their cheaper side, "forced unsplits"): once a slice is full, its subtree uses object splits
+only (``budget_exhausted_nodes`` counts the nodes that would have tried a spatial split). The
+right parts of duplicated references are appended behind the node's references. The free rows
+are shared between the children in proportion to the sums of their references' box areas (the
+demand for splits follows the size of the triangles, as in Embree's per-triangle budgets
+``~ N A_i / sum A``). Measured with ``max_references=2``: in proportion to the children's counts,
+Crytek Sponza reached an SAH of 64.6 with 1.20 references per triangle (subtrees that wanted to
+split ran dry while others kept free rows); to ``A(child) N(child)``, 62.9 with 1.25; to the area
+sums, 62.7 with 1.17 (Breakfast Room 24.3 -> 22.2, against 21.8 without any budget). The smaller
+child's rows move up behind the other's share (an object split partitions the smaller side last).
+
+**Nodes.** A subtree whose slice has ``cap`` rows has at most ``cap`` leaves, hence ``2 cap - 1``
+nodes: it owns a pool region of that size, and the children's regions follow from their slices'
+sizes exactly as in ``topdown.py`` (with capacities in place of counts). Every slot follows from
+the parent's alone; the pool holds ``2 floor(max_references F) - 1`` slots.
+
+**Parallelism.** The nodes above ``task_threshold(F)`` references are split level by level, one
+``prange`` over the nodes of a level; the subtrees below are independent (disjoint slices and pool
+regions) and built depth first as parallel tasks, largest first. A node's split depends on its
+own rows and slice only, never on the order in which nodes are built, so the tree is the same for
+any thread count.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import prange
+
+from ..kernels.aabb import half_area, half_area32, union_box
+from ..kernels.clip import clip_box, tri_coords
+from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.rows import add_centroid, centroid_bounds, rows_box, swap_rows
+from ..kernels.sah import make_leaf, small_leaf
+from ..layouts.binary import new_pool
+from ..options import SBVHOptions
+from ..registry import register_builder
+from . import topdown
+from .binned import accumulate_bins, bin_of, bin_scales, bins_for, clear_bins, new_scratch, sweep_bins
+from .common import BuildResult, PhaseTimer, References
+from .topdown import START, child_pair
+
+INF32 = np.float32(np.inf)
+REF_BYTES = 3 * 4 + 3 * 4 + 4  # lower, upper, face
+
+# decisions for a straddler of a spatial split (flags)
+WHOLE_LEFT, WHOLE_RIGHT, DUPLICATE, PIECE_LEFT, PIECE_RIGHT = 1, 2, 3, 4, 5
+
+# statistics counters (per worker)
+(ST_SPATIAL, ST_OBJECT, ST_MEDIAN, ST_UNSPLIT, ST_FORCED, ST_EXHAUSTED, ST_TRIED, ST_REJECTED, ST_DUP,
+ ST_BINNED) = range(10)
+N_STATS = 10
+
+# per-node outcome
+LEAF, SPLIT = 0, 1
+
+
+@kernel
+def new_spatial_scratch(sb):
+    """Scratch of one worker for spatial binning: bin boxes ``(3, sb, 6)`` float32, entry and exit
+    counts ``(3, sb)``, bin planes ``(3, sb + 1)`` float32, suffix costs ``(3, sb)`` float64 and
+    suffix counts ``(3, sb)``, per-axis ``(origin, 1 / width, valid)`` ``(3, 3)`` float32, the two
+    children's boxes ``(2, 6)`` float32 and those of the split with every straddler duplicated
+    ``(2, 6)`` float32."""
+    return (np.empty((3, sb, 6), np.float32), np.empty((3, sb), np.int64), np.empty((3, sb), np.int64),
+            np.empty((3, sb + 1), np.float32), np.empty((3, sb), np.float64), np.empty((3, sb), np.int64),
+            np.empty((3, 3), np.float32), np.empty((2, 6), np.float32), np.empty((2, 6), np.float32))
+
+
+@kernel
+def _box_area(bx):
+    return half_area(bx[0], bx[1], bx[2], bx[3], bx[4], bx[5])
+
+
+@kernel
+def _grown_area(bx, l0, l1, l2, h0, h1, h2):
+    """Half area of box ``bx`` (6 floats) grown by the box ``l, h``."""
+    return half_area(min(bx[0], l0), min(bx[1], l1), min(bx[2], l2),
+                     max(bx[3], h0), max(bx[4], h1), max(bx[5], h2))
+
+
+@kernel
+def _grow(bx, l0, l1, l2, h0, h1, h2):
+    bx[0] = min(bx[0], l0)
+    bx[1] = min(bx[1], l1)
+    bx[2] = min(bx[2], l2)
+    bx[3] = max(bx[3], h0)
+    bx[4] = max(bx[4], h1)
+    bx[5] = max(bx[5], h2)
+
+
+@kernel
+def bin_index(x, org, inv, last):
+    """Spatial bin of coordinate ``x``: ``floor((x - org) * inv)`` clamped to ``[0, last]``. The
+    sweep and the partition both place references by this formula, so their counts agree."""
+    return min(max(int((x - org) * inv), 0), last)
+
+
+@kernel
+def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes, bins):
+    """Grow the bins ``f .. x`` of axis ``a`` by the parts of reference ``(l, h)`` (triangle ``fc``)
+    inside them. Coordinates are permuted so that the axis comes first (``la, lb, lc``: the axis,
+    the next and the one after), and so are the bins' boxes (half areas do not change).
+
+    The part in bin ``j`` is bounded by the triangle's vertices inside the slab ``[p_j, p_j+1]``
+    and the points where its edges cross the slab's two planes (the first slab open downwards, the
+    last upwards), intersected with the reference's box: the box of clipping the reference at one
+    plane after the other, or tighter. With the vertices sorted along the axis (``u <= v <= w``), a
+    plane strictly inside ``(u, w)`` crosses the long edge ``uw`` and one short edge; the crossing
+    point of an edge is linear in the plane, from a slope computed once; each plane's points serve
+    the two slabs beside it. These boxes only estimate the SAH of the planes, so they are computed
+    in float32 without outward rounding; the references a split creates are clipped exactly
+    (``clip_box``).
+    """
+    x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, fc)
+    if a == 0:
+        a0, b0, c0, a1, b1, c1, a2, b2, c2 = x0, y0, z0, x1, y1, z1, x2, y2, z2
+    elif a == 1:
+        a0, b0, c0, a1, b1, c1, a2, b2, c2 = y0, z0, x0, y1, z1, x1, y2, z2, x2
+    else:
+        a0, b0, c0, a1, b1, c1, a2, b2, c2 = z0, x0, y0, z1, x1, y1, z2, x2, y2
+    # sort the vertices along the axis: u, v, w
+    if a0 > a1:
+        a0, b0, c0, a1, b1, c1 = a1, b1, c1, a0, b0, c0
+    if a1 > a2:
+        a1, b1, c1, a2, b2, c2 = a2, b2, c2, a1, b1, c1
+    if a0 > a1:
+        a0, b0, c0, a1, b1, c1 = a1, b1, c1, a0, b0, c0
+    zero = np.float32(0)
+    duw = a2 - a0
+    duv = a1 - a0
+    dvw = a2 - a1
+    suwb = (b2 - b0) / duw if duw > zero else zero
+    suwc = (c2 - c0) / duw if duw > zero else zero
+    suvb = (b1 - b0) / duv if duv > zero else zero
+    suvc = (c1 - c0) / duv if duv > zero else zero
+    svwb = (b2 - b1) / dvw if dvw > zero else zero
+    svwc = (c2 - c1) / dvw if dvw > zero else zero
+    pok = False
+    pb0 = pc0 = INF32
+    pb1 = pc1 = -INF32
+    for j in range(f, x + 1):
+        lo_p = planes[a, j]
+        hi_p = planes[a, j + 1]
+        first = j == f
+        final = j == x
+        alo = bb0 = bc0 = INF32
+        ahi = bb1 = bc1 = -INF32
+        if pok:  # crossing points of the plane below
+            alo = ahi = lo_p
+            bb0, bc0, bb1, bc1 = pb0, pc0, pb1, pc1
+        pok = False
+        if not final and a0 < hi_p < a2:  # crossing points of the plane above
+            t = hi_p - a0
+            qb = b0 + t * suwb
+            qc = c0 + t * suwc
+            if hi_p < a1:
+                rb = b0 + t * suvb
+                rc = c0 + t * suvc
+            elif hi_p > a1:
+                t2 = hi_p - a1
+                rb = b1 + t2 * svwb
+                rc = c1 + t2 * svwc
+            else:  # through v, which the vertex test adds
+                rb, rc = qb, qc
+            pok = True
+            pb0 = min(qb, rb)
+            pb1 = max(qb, rb)
+            pc0 = min(qc, rc)
+            pc1 = max(qc, rc)
+            alo = min(alo, hi_p)
+            ahi = hi_p
+            bb0 = min(bb0, pb0)
+            bb1 = max(bb1, pb1)
+            bc0 = min(bc0, pc0)
+            bc1 = max(bc1, pc1)
+        # the vertices inside the slab
+        if (first or a0 >= lo_p) and (final or a0 <= hi_p):
+            alo = min(alo, a0)
+            ahi = max(ahi, a0)
+            bb0 = min(bb0, b0)
+            bb1 = max(bb1, b0)
+            bc0 = min(bc0, c0)
+            bc1 = max(bc1, c0)
+        if (first or a1 >= lo_p) and (final or a1 <= hi_p):
+            alo = min(alo, a1)
+            ahi = max(ahi, a1)
+            bb0 = min(bb0, b1)
+            bb1 = max(bb1, b1)
+            bc0 = min(bc0, c1)
+            bc1 = max(bc1, c1)
+        if (first or a2 >= lo_p) and (final or a2 <= hi_p):
+            alo = min(alo, a2)
+            ahi = max(ahi, a2)
+            bb0 = min(bb0, b2)
+            bb1 = max(bb1, b2)
+            bc0 = min(bc0, c2)
+            bc1 = max(bc1, c2)
+        alo = max(alo, la)
+        ahi = min(ahi, ha)
+        bb0 = max(bb0, lb)
+        bb1 = min(bb1, hb)
+        bc0 = max(bc0, lc)
+        bc1 = min(bc1, hc)
+        if alo <= ahi and bb0 <= bb1 and bc0 <= bc1:
+            bins[a, j, 0] = min(bins[a, j, 0], alo)
+            bins[a, j, 1] = min(bins[a, j, 1], bb0)
+            bins[a, j, 2] = min(bins[a, j, 2], bc0)
+            bins[a, j, 3] = max(bins[a, j, 3], ahi)
+            bins[a, j, 4] = max(bins[a, j, 4], bb1)
+            bins[a, j, 5] = max(bins[a, j, 5], bc1)
+
+
+@kernel
+def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb, sscratch):
+    """Bin rows ``[b, e)`` into ``sb`` equal spatial bins over the node box on every axis of
+    non-zero extent: per bin the box of the reference parts inside it (coordinates permuted, the
+    axis first), the references entering it (by their lower bound) and leaving from it (by their
+    upper bound)."""
+    bins, n_in, n_out, planes, axes = sscratch[0], sscratch[1], sscratch[2], sscratch[3], sscratch[6]
+    for a in range(3):
+        ext = node_hi[a] - node_lo[a]
+        w = ext / np.float32(sb)
+        inv = np.float32(1) / w
+        ok = ext > 0 and inv < INF32
+        axes[a, 2] = np.float32(1) if ok else np.float32(0)
+        if not ok:
+            continue
+        axes[a, 0] = node_lo[a]
+        axes[a, 1] = inv
+        for j in range(sb):
+            planes[a, j] = node_lo[a] + np.float32(j) * w
+            n_in[a, j] = 0
+            n_out[a, j] = 0
+            for c in range(3):
+                bins[a, j, c] = INF32
+                bins[a, j, 3 + c] = -INF32
+        planes[a, 0] = node_lo[a]
+        planes[a, sb] = node_hi[a]
+    last = sb - 1
+    for a in range(3):  # one pass per axis: a fifth faster than the axis loop inside the row loop
+        if axes[a, 2] == 0:
+            continue
+        org = axes[a, 0]
+        inv = axes[a, 1]
+        a1 = (a + 1) % 3
+        a2 = (a + 2) % 3
+        for i in range(b, e):
+            # coordinates permuted: the axis first (the bins of axis a hold permuted boxes)
+            la, lb, lc = lower[i, a], lower[i, a1], lower[i, a2]
+            ha, hb, hc = upper[i, a], upper[i, a1], upper[i, a2]
+            f = bin_index(la, org, inv, last)
+            x = max(bin_index(ha, org, inv, last), f)
+            n_in[a, f] += 1
+            n_out[a, x] += 1
+            if f == x:
+                bins[a, f, 0] = min(bins[a, f, 0], la)
+                bins[a, f, 1] = min(bins[a, f, 1], lb)
+                bins[a, f, 2] = min(bins[a, f, 2], lc)
+                bins[a, f, 3] = max(bins[a, f, 3], ha)
+                bins[a, f, 4] = max(bins[a, f, 4], hb)
+                bins[a, f, 5] = max(bins[a, f, 5], hc)
+            else:  # the rarer case: the reference spans several bins
+                chop_into_bins(vertices, faces, face[i], a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
+
+
+@kernel
+def spatial_bins_for(n, sb):
+    """Spatial bins used for a node of ``n`` references: ``min(sb, max(4, n))``. On the smallest
+    nodes more bins than references hardly ever find a better plane, while every bin a reference
+    spans costs a chop (measured on Crytek Sponza: the same SAH, a fifth less build time)."""
+    return min(sb, max(4, n))
+
+
+@kernel
+def spatial_sweep(n, sb, sscratch):
+    """Cheapest bin plane over the three axes: ``(axis, plane index k, sum_an)`` (axis -1 when no
+    plane leaves references on both sides)."""
+    bins, n_in, n_out = sscratch[0], sscratch[1], sscratch[2]
+    rcost, rcount, axes = sscratch[4], sscratch[5], sscratch[6]
+    best = np.inf
+    best_axis = -1
+    best_k = -1
+    for a in range(3):
+        if axes[a, 2] == 0:
+            continue
+        lx = ly = lz = INF32
+        ux = uy = uz = -INF32
+        cnt = 0
+        for j in range(sb - 1, 0, -1):
+            bb = bins[a, j]
+            lx = min(lx, bb[0])
+            ly = min(ly, bb[1])
+            lz = min(lz, bb[2])
+            ux = max(ux, bb[3])
+            uy = max(uy, bb[4])
+            uz = max(uz, bb[5])
+            cnt += n_out[a, j]
+            rcost[a, j] = half_area(lx, ly, lz, ux, uy, uz) * cnt
+            rcount[a, j] = cnt
+        lx = ly = lz = INF32
+        ux = uy = uz = -INF32
+        nl = 0
+        for k in range(1, sb):
+            bb = bins[a, k - 1]
+            lx = min(lx, bb[0])
+            ly = min(ly, bb[1])
+            lz = min(lz, bb[2])
+            ux = max(ux, bb[3])
+            uy = max(uy, bb[4])
+            uz = max(uz, bb[5])
+            nl += n_in[a, k - 1]
+            if nl == 0 or rcount[a, k] == 0:
+                continue
+            cost = half_area(lx, ly, lz, ux, uy, uz) * nl + rcost[a, k]
+            if cost < best:
+                best = cost
+                best_axis = a
+                best_k = k
+    return best_axis, best_k, best
+
+
+@kernel
+def partition_bins(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, child_cb, flip):
+    """Hoare partition of rows ``[b, e)`` by centroid bin (``binned.partition_rows``), the rows of
+    bins below ``split_bin`` first, or (``flip``) last. Returns ``(boundary, area_below,
+    area_above)``: the sums of the half areas of the references' boxes on both sides; the centroid
+    bounds of the rows below / above ``split_bin`` go to ``child_cb[0]`` / ``child_cb[1]``."""
+    for sd in range(2):
+        for c in range(3):
+            child_cb[sd, c] = INF32
+            child_cb[sd, 3 + c] = -INF32
+    k = 1 if flip else 0
+    first = child_cb[k]
+    second = child_cb[1 - k]
+    a_first = 0.0
+    a_second = 0.0
+    i = b
+    j = e - 1
+    while True:
+        while i <= j and (bin_of(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin) != flip:
+            add_centroid(first, lower, upper, i)
+            a_first += half_area32(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
+            i += 1
+        while i <= j and (bin_of(lower[j, axis] + upper[j, axis], cmin, scale, nb) < split_bin) == flip:
+            add_centroid(second, lower, upper, j)
+            a_second += half_area32(lower[j, 0], lower[j, 1], lower[j, 2], upper[j, 0], upper[j, 1], upper[j, 2])
+            j -= 1
+        if i >= j:
+            break
+        swap_rows(lower, upper, face, i, j)
+        add_centroid(first, lower, upper, i)
+        add_centroid(second, lower, upper, j)
+        a_first += half_area32(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
+        a_second += half_area32(lower[j, 0], lower[j, 1], lower[j, 2], upper[j, 0], upper[j, 1], upper[j, 2])
+        i += 1
+        j -= 1
+    if flip:
+        return i, a_second, a_first
+    return i, a_first, a_second
+
+
+@kernel
+def rows_area(lower, upper, b, e):
+    """Sum of the half areas of the boxes of rows ``[b, e)``."""
+    t = 0.0
+    for i in range(b, e):
+        t += half_area32(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
+    return t
+
+
+@kernel
+def _move_up(lower, upper, face, src, dst, count):
+    """Move rows ``[src, src + count)`` to ``[dst, dst + count)``, ``dst >= src`` (copy backwards)."""
+    for k in range(count - 1, -1, -1):
+        for c in range(3):
+            lower[dst + k, c] = lower[src + k, c]
+            upper[dst + k, c] = upper[src + k, c]
+        face[dst + k] = face[src + k]
+
+
+@kernel
+def _write_row(lower, upper, r, v0, v1, v2, v3, v4, v5):
+    lower[r, 0] = v0
+    lower[r, 1] = v1
+    lower[r, 2] = v2
+    upper[r, 0] = v3
+    upper[r, 1] = v4
+    upper[r, 2] = v5
+
+
+@kernel
+def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axis, k, sb, sscratch, unsplitting,
+                      stats):
+    """Three-way partition of rows ``[b, b + n)`` at plane ``k`` of the spatial bins of ``axis``
+    (by the bins of the references' bounds, as in the sweep), then the unsplitting decisions of the
+    straddlers (written to ``flags``; rows are reordered, not changed). Returns ``(lt, gt, n_left, n_right,
+    extra, cost)``: rows ``[b, lt)`` wholly left, ``[gt, b + n)`` wholly right, the straddlers in
+    between; the children's counts, the references the split adds and its ``A_L N_L + A_R N_R``
+    (inf when a side is empty). ``sscratch[7][0], [1]`` receive the children's boxes."""
+    planes = sscratch[3]
+    axes = sscratch[6]
+    sides = sscratch[7]
+    p = planes[axis, k]
+    org = axes[axis, 0]
+    inv = axes[axis, 1]
+    last = sb - 1
+    lt = b
+    i = b
+    gt = b + n
+    while i < gt:
+        if bin_index(upper[i, axis], org, inv, last) < k:
+            swap_rows(lower, upper, face, i, lt)
+            lt += 1
+            i += 1
+        elif bin_index(lower[i, axis], org, inv, last) >= k:
+            gt -= 1
+            swap_rows(lower, upper, face, i, gt)
+        else:
+            i += 1
+    lb = sides[0]
+    rb = sides[1]
+    rows_box(lower, upper, b, lt, lb)
+    rows_box(lower, upper, gt, b + n, rb)
+    nl = lt - b
+    nr = b + n - gt
+    free = cap - n
+    extra = 0
+    # the children of the split with every straddler duplicated (Stich et al.'s B1, B2, N1, N2)
+    fb = sscratch[8]
+    for c in range(6):
+        fb[0, c] = lb[c]
+        fb[1, c] = rb[c]
+    f_nl = nl
+    f_nr = nr
+    if unsplitting:
+        for r in range(lt, gt):
+            x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face[r])
+            lok, rok, L0, L1, L2, L3, L4, L5, R0, R1, R2, R3, R4, R5 = clip_box(
+                x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0],
+                upper[r, 1], upper[r, 2])
+            if lok:
+                _grow(fb[0], L0, L1, L2, L3, L4, L5)
+                f_nl += 1
+            if rok:
+                _grow(fb[1], R0, R1, R2, R3, R4, R5)
+                f_nr += 1
+    fa_l = _box_area(fb[0])
+    fa_r = _box_area(fb[1])
+    c_split = fa_l * f_nl + fa_r * f_nr
+    for r in range(lt, gt):
+        l0, l1, l2 = lower[r, 0], lower[r, 1], lower[r, 2]
+        h0, h1, h2 = upper[r, 0], upper[r, 1], upper[r, 2]
+        x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face[r])
+        lok, rok, L0, L1, L2, L3, L4, L5, R0, R1, R2, R3, R4, R5 = clip_box(
+            x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, l0, l1, l2, h0, h1, h2)
+        if lok and rok:
+            # unsplitting (Stich et al. 4.4): keep it whole on a side when that is cheaper than the split
+            c_wl = _grown_area(fb[0], l0, l1, l2, h0, h1, h2) * f_nl + fa_r * (f_nr - 1)
+            c_wr = fa_l * (f_nl - 1) + _grown_area(fb[1], l0, l1, l2, h0, h1, h2) * f_nr
+            d = WHOLE_LEFT if c_wl <= c_wr else WHOLE_RIGHT
+            if extra < free:
+                if not unsplitting or c_split < min(c_wl, c_wr):
+                    d = DUPLICATE
+                else:
+                    stats[ST_UNSPLIT] += 1
+            else:
+                stats[ST_FORCED] += 1
+            if d == DUPLICATE:
+                _grow(lb, L0, L1, L2, L3, L4, L5)
+                _grow(rb, R0, R1, R2, R3, R4, R5)
+                nl += 1
+                nr += 1
+                extra += 1
+            elif d == WHOLE_LEFT:
+                _grow(lb, l0, l1, l2, h0, h1, h2)
+                nl += 1
+            else:
+                _grow(rb, l0, l1, l2, h0, h1, h2)
+                nr += 1
+        elif lok:  # the triangle's part inside the box lies below the plane
+            d = PIECE_LEFT
+            _grow(lb, L0, L1, L2, L3, L4, L5)
+            nl += 1
+        elif rok:
+            d = PIECE_RIGHT
+            _grow(rb, R0, R1, R2, R3, R4, R5)
+            nr += 1
+        else:  # no part found (a conservative box beside its triangle): keep it whole, left
+            d = WHOLE_LEFT
+            _grow(lb, l0, l1, l2, h0, h1, h2)
+            nl += 1
+        flags[r] = d
+    if nl == 0 or nr == 0:
+        return lt, gt, nl, nr, extra, np.inf
+    return lt, gt, nl, nr, extra, _box_area(lb) * nl + _box_area(rb) * nr
+
+
+@kernel
+def spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, end, axis, p):
+    """Carry out the decisions of ``spatial_partition`` on the straddlers ``[lt, gt)`` (rows
+    ``[gt, end)`` are wholly right): left-going straddlers stay in front, right-going ones join the
+    right set, a duplicate keeps its left part in its row and appends its right part behind
+    ``end``. Returns ``(m, q)``: the left set is ``[.., m)``, the right set ``[m, q)``."""
+    q = end
+    i = lt
+    k = gt
+    while i < k:
+        d = flags[i]
+        if d == WHOLE_LEFT:
+            i += 1
+            continue
+        if d == WHOLE_RIGHT:
+            k -= 1
+            swap_rows(lower, upper, face, i, k)
+            flags[i] = flags[k]
+            continue
+        fc = face[i]
+        x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, fc)
+        lok, rok, L0, L1, L2, L3, L4, L5, R0, R1, R2, R3, R4, R5 = clip_box(
+            x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p,
+            lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
+        if d == PIECE_RIGHT:
+            _write_row(lower, upper, i, R0, R1, R2, R3, R4, R5)
+            k -= 1
+            swap_rows(lower, upper, face, i, k)
+            flags[i] = flags[k]
+            continue
+        if d == DUPLICATE:
+            _write_row(lower, upper, q, R0, R1, R2, R3, R4, R5)
+            face[q] = fc
+            q += 1
+        _write_row(lower, upper, i, L0, L1, L2, L3, L4, L5)
+        i += 1
+    return i, q
+
+
+@kernel
+def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, cb, p_lower, p_upper, p_first,
+               p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch,
+               kids, kids_cb, stats):
+    """Decide and carry out the split of one node: pool slot ``s`` (at ``side`` of its region, box
+    already written) over rows ``[b, b + n)`` of its slice ``[b, b + cap)``, centroid bounds ``cb``.
+
+    Returns ``LEAF`` or ``SPLIT``; for a split, ``kids[0], kids[1]`` receive the children's
+    ``(slot, side, b, n, cap)`` and ``kids_cb`` their centroid bounds."""
+    bins, bins_n, rarea, child, child_cb, scales = scratch
+    sides = sscratch[7]
+    e = b + n
+    if small_leaf(n, min_leaf):
+        p_first[s] = b
+        p_count[s] = n
+        return LEAF
+    node_lo = p_lower[s]
+    node_hi = p_upper[s]
+    area = half_area(node_lo[0], node_lo[1], node_lo[2], node_hi[0], node_hi[1], node_hi[2])
+    # 1. object split
+    nb = bins_for(n, n_bins)
+    bin_scales(cb, nb, scales)
+    clear_bins(bins, bins_n, nb)
+    accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n)
+    axis, split_bin, obj_cost = sweep_bins(n, nb, scales, bins, bins_n, rarea, child)
+    # 2. spatial split where the object split's children overlap
+    if axis >= 0:
+        overlap = half_area(max(child[0, 0], child[1, 0]), max(child[0, 1], child[1, 1]),
+                            max(child[0, 2], child[1, 2]), min(child[0, 3], child[1, 3]),
+                            min(child[0, 4], child[1, 4]), min(child[0, 5], child[1, 5]))
+    else:
+        overlap = np.inf
+    s_axis = -1
+    s_k = -1
+    s_cost = np.inf
+    sbn = sb
+    if overlap >= alpha_area and area > 0:
+        if cap > n:
+            stats[ST_TRIED] += 1
+            stats[ST_BINNED] += n
+            sbn = spatial_bins_for(n, sb)
+            spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sbn, sscratch)
+            s_axis, s_k, s_cost = spatial_sweep(n, sbn, sscratch)
+        else:
+            stats[ST_EXHAUSTED] += 1
+    # 3. the cheaper, the leaf rule
+    spatial = s_axis >= 0 and s_cost < obj_cost
+    if make_leaf(n, s_cost if spatial else obj_cost, area, ct, ci, max_leaf):
+        p_first[s] = b
+        p_count[s] = n
+        return LEAF
+    nl = nr = 0
+    m = q = 0
+    if spatial:
+        p = sscratch[3][s_axis, s_k]
+        lt, gt, nl, nr, extra, cost = spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap,
+                                                        s_axis, s_k, sbn, sscratch, unsplitting, stats)
+        if cost < obj_cost:
+            m, q = spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, e, s_axis, p)
+            stats[ST_SPATIAL] += 1
+            stats[ST_DUP] += extra
+            for k in range(6):
+                child[0, k] = sides[0, k]
+                child[1, k] = sides[1, k]
+            centroid_bounds(lower, upper, b, m, child_cb[0])
+            centroid_bounds(lower, upper, m, q, child_cb[1])
+        else:  # unsplitting made it dearer than the object split (or left a side empty)
+            stats[ST_REJECTED] += 1
+            spatial = False
+            if make_leaf(n, obj_cost, area, ct, ci, max_leaf):
+                p_first[s] = b
+                p_count[s] = n
+                return LEAF
+    flip = False
+    object_split = False
+    wl = wr = 0.0
+    if not spatial:
+        if axis >= 0:
+            # (the rows may have been reordered by a rejected spatial split; the bins still hold)
+            n_below = 0
+            for j in range(split_bin):
+                n_below += bins_n[axis, j]
+            flip = cap > n and 2 * n_below < n  # the left set is the smaller: it goes behind, and moves
+            m, wl, wr = partition_bins(lower, upper, face, b, e, axis, split_bin, cb[axis], scales[axis], nb,
+                                       child_cb, flip)
+            object_split = True
+            stats[ST_OBJECT] += 1
+        else:  # no SAH split (all centroids in one point): median of the range
+            m = (b + e) // 2
+            rows_box(lower, upper, b, m, child[0])
+            rows_box(lower, upper, m, e, child[1])
+            centroid_bounds(lower, upper, b, m, child_cb[0])
+            centroid_bounds(lower, upper, m, e, child_cb[1])
+            stats[ST_MEDIAN] += 1
+        q = e
+    # rows [b, m) and [m, q): the left and the right set, or (flip) the right and the left set
+    nl = q - m if flip else m - b
+    nr = q - nl - b
+    # share the free rows between the children in proportion to the sums of their references' areas
+    used = nl + nr
+    free = cap - used
+    if not object_split:
+        wl = rows_area(lower, upper, b, m)
+        wr = rows_area(lower, upper, m, q)
+    if wl + wr > 0:
+        fl = min(free, int(free * (wl / (wl + wr))))
+    else:
+        fl = free * nl // used
+    cl = nl + fl
+    if not flip:  # [left | right | free] -> [left | free_l | right | free_r]
+        if fl > 0:
+            _move_up(lower, upper, face, m, m + fl, nr)
+        bl = b
+        br = b + cl
+    else:  # [right | left | free] -> [right | free_r | left | free_l]
+        fr = free - fl
+        if fr > 0:
+            _move_up(lower, upper, face, m, m + fr, nl)
+        br = b
+        bl = b + nr + fr
+    c = child_pair(s, side, 0, cl, cap)
+    p_first[s] = c
+    p_count[s] = 0
+    for k in range(3):
+        p_lower[c, k] = child[0, k]
+        p_upper[c, k] = child[0, 3 + k]
+        p_lower[c + 1, k] = child[1, k]
+        p_upper[c + 1, k] = child[1, 3 + k]
+    kids[0, 0] = c
+    kids[0, 1] = topdown.END
+    kids[0, 2] = bl
+    kids[0, 3] = nl
+    kids[0, 4] = cl
+    kids[1, 0] = c + 1
+    kids[1, 1] = START
+    kids[1, 2] = br
+    kids[1, 3] = nr
+    kids[1, 4] = cap - cl
+    for k in range(6):
+        kids_cb[0, k] = child_cb[0, k]
+        kids_cb[1, k] = child_cb[1, k]
+    return SPLIT
+
+
+@kernel
+def build_subtree(lower, upper, face, flags, faces, vertices, item, item_cb, p_lower, p_upper, p_first,
+                  p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats):
+    """Build the whole subtree of work item ``item`` (``slot, side, b, n, cap``; centroid bounds
+    ``item_cb``) depth first."""
+    scratch = new_scratch(n_bins)
+    sscratch = new_spatial_scratch(sb)
+    kids = np.empty((2, 5), np.int64)
+    kids_cb = np.empty((2, 6), np.float32)
+    stack = np.empty((64, 5), np.int64)
+    stack_cb = np.empty((64, 6), np.float32)
+    stack[0] = item
+    stack_cb[0] = item_cb
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        r = split_node(lower, upper, face, flags, faces, vertices, stack[sp, 0], stack[sp, 1], stack[sp, 2],
+                       stack[sp, 3], stack[sp, 4], stack_cb[sp], p_lower, p_upper, p_first, p_count, n_bins, sb, ct,
+                       ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch, kids, kids_cb, stats)
+        if r == LEAF:
+            stats[N_STATS] += 1
+            continue
+        if sp + 2 > stack.shape[0]:  # spatial splits can make the tree deeper than log2(n)
+            size = 2 * stack.shape[0]
+            grown = np.empty((size, 5), np.int64)
+            grown[:sp] = stack[:sp]
+            stack = grown
+            grown_cb = np.empty((size, 6), np.float32)
+            grown_cb[:sp] = stack_cb[:sp]
+            stack_cb = grown_cb
+        # the larger child first, so that the smaller is built first and the stack stays short
+        big = 0 if kids[0, 3] >= kids[1, 3] else 1
+        for t in range(2):
+            k = big if t == 0 else 1 - big
+            for c in range(5):
+                stack[sp, c] = kids[k, c]
+            for c in range(6):
+                stack_cb[sp, c] = kids_cb[k, c]
+            sp += 1
+
+
+@parallel_kernel
+def build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, p_lower, p_upper, p_first, p_count,
+                n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats):
+    """Build the subtrees of ``tasks`` in parallel; ``stats[t]`` receives task ``t``'s counters."""
+    for t in prange(tasks.shape[0]):
+        build_subtree(lower, upper, face, flags, faces, vertices, tasks[t], tasks_cb[t], p_lower, p_upper,
+                      p_first, p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats[t])
+
+
+@parallel_kernel
+def split_level(lower, upper, face, flags, faces, vertices, items, items_cb, p_lower, p_upper, p_first, p_count,
+                n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, children, children_cb, stats):
+    """Split every node of one level of the top of the tree in parallel: ``children[2t], [2t+1]``
+    receive item ``t``'s children (slot -1 when it became a leaf), ``stats[t]`` its counters."""
+    for t in prange(items.shape[0]):
+        scratch = new_scratch(n_bins)
+        sscratch = new_spatial_scratch(sb)
+        kids = children[2 * t:2 * t + 2]
+        kids_cb = children_cb[2 * t:2 * t + 2]
+        r = split_node(lower, upper, face, flags, faces, vertices, items[t, 0], items[t, 1], items[t, 2],
+                       items[t, 3], items[t, 4], items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, sb, ct,
+                       ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch, kids, kids_cb, stats[t])
+        if r == LEAF:
+            stats[t, N_STATS] += 1
+            kids[0, 0] = -1
+            kids[1, 0] = -1
+
+
+@kernel
+def _copy_refs(src_lower, src_upper, src_face, lower, upper, face):
+    for i in range(src_face.shape[0]):
+        for c in range(3):
+            lower[i, c] = src_lower[i, c]
+            upper[i, c] = src_upper[i, c]
+        face[i] = src_face[i]
+
+
+STAT_NAMES = ("spatial_splits", "object_splits", "median_splits", "unsplit", "forced_unsplit",
+              "budget_exhausted_nodes", "spatial_tried", "spatial_rejected", "duplicated",
+              "spatial_binned_references", "leaves")
+
+
+@register_builder("sbvh", SBVHOptions, summary="SBVH: binned SAH with spatial splits and reference unsplitting "
+                  "(the paper's BinnedS)", reference="Stich, Friedrich, Dietrich, Spatial splits in BVHs, HPG 2009",
+                  splits=True)
+def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress) -> BuildResult:
+    """Build an SBVH (see the module docstring). Statistics: ``references`` (in leaves),
+    ``reference_capacity`` (the budget, ``floor(max_references F)``), ``spatial_splits``,
+    ``object_splits``, ``median_splits``, ``duplicated`` (references added by splits), ``unsplit``
+    (straddlers kept whole because that was cheaper), ``forced_unsplit`` (kept whole because the
+    slice was full), ``budget_exhausted_nodes`` (nodes that would have tried a spatial split but had
+    no free rows), ``budget_exhausted`` (either of the last two happened), ``spatial_tried``,
+    ``spatial_rejected`` (chosen by the sweep, dearer than the object split after unsplitting),
+    ``spatial_binned_references`` (the work of spatial binning), ``leaves``, ``parallel_tasks``,
+    ``peak_reference_bytes`` (the reference arrays and decision flags of the build)."""
+    timer = PhaseTimer(progress)
+    vertices, faces = geometry
+    n0 = refs.face.shape[0]
+    cap_total = max(n0, int(math.floor(float(opts.max_references) * n0)))
+    ct, ci, min_leaf, max_leaf = opts.cost_args()
+    n_bins = int(opts.n_bins)
+    sb = int(opts.spatial_bins)
+    unsplitting = bool(opts.unsplitting)
+    with timer.phase("top levels"):
+        if cap_total == n0:
+            lower, upper, face = refs  # no room to grow: the build's own arrays
+        else:
+            lower = np.empty((cap_total, 3), np.float32)
+            upper = np.empty((cap_total, 3), np.float32)
+            face = np.empty(cap_total, np.int32)
+            _copy_refs(refs.lower, refs.upper, refs.face, lower, upper, face)
+        flags = np.zeros(cap_total, np.uint8)
+        pool = new_pool(2 * cap_total - 1)
+        lo, hi = union_box(refs.lower, refs.upper)
+        pool.lower[0], pool.upper[0] = lo, hi
+        alpha_area = float(opts.alpha) * half_area(lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])
+        cb = np.empty(6, np.float32)
+        centroid_bounds(lower, upper, 0, n0, cb)
+        root = np.array([0, START, 0, n0, cap_total], np.int64)
+        args = (n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting)
+        # the top of the tree, level by level (one prange over a level's nodes), down to the tasks
+        threshold = topdown.task_threshold(n0)
+        level, level_cb = root[None], cb[None].copy()
+        tasks, tasks_cb, top_stats = [], [], np.zeros(N_STATS + 1, np.int64)
+        while level.shape[0]:
+            children = np.empty((2 * level.shape[0], 5), np.int64)
+            children_cb = np.empty((2 * level.shape[0], 6), np.float32)
+            level_stats = np.zeros((level.shape[0], N_STATS + 1), np.int64)
+            split_level(lower, upper, face, flags, faces, vertices, level, level_cb, *pool, *args, children,
+                        children_cb, level_stats)
+            top_stats += level_stats.sum(axis=0)
+            keep = children[:, 0] >= 0
+            children, children_cb = children[keep], children_cb[keep]
+            small = children[:, 3] <= threshold
+            tasks.append(children[small])
+            tasks_cb.append(children_cb[small])
+            level, level_cb = np.ascontiguousarray(children[~small]), np.ascontiguousarray(children_cb[~small])
+        tasks, tasks_cb = np.concatenate(tasks), np.concatenate(tasks_cb)
+        order = np.argsort(-tasks[:, 3], kind="stable")
+        tasks, tasks_cb = np.ascontiguousarray(tasks[order]), np.ascontiguousarray(tasks_cb[order])
+    with timer.phase("subtrees"), topdown.dynamic_schedule():
+        task_stats = np.zeros((tasks.shape[0], N_STATS + 1), np.int64)
+        build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, *pool, *args, task_stats)
+    totals = top_stats + task_stats.sum(axis=0)
+    leaf = pool.count > 0
+    n_refs = int(pool.count[leaf].sum())
+    stats = {name: int(v) for name, v in zip(STAT_NAMES, totals)}
+    stats.update(references=n_refs, reference_capacity=int(cap_total),
+                 budget_exhausted=bool(stats["budget_exhausted_nodes"] > 0 or stats["forced_unsplit"] > 0),
+                 peak_reference_bytes=int(cap_total * (REF_BYTES + 1)), parallel_tasks=int(tasks.shape[0]))
+    return BuildResult(pool, 0, References(lower, upper, face), timer.phases, stats)

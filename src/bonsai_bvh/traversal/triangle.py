@@ -78,7 +78,8 @@ def ray_setup(dx, dy, dz):
 def watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
     """Intersect the ray with triangle row ``r`` of ``tri`` ((R, 9) float32).
 
-    Returns ``(hit, t, u, v)``; a hit needs ``t_min <= t <= t_max``.
+    Returns ``(hit, t, u, v)``; a hit needs ``t_min <= t <= t_max`` (and ``t`` not ``-0.0`` when
+    ``t_min >= 0``).
     """
     ax = tri[r, 0] - ox
     ay = tri[r, 1] - oy
@@ -119,7 +120,9 @@ def watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
             return False, F0, F0, F0
     rcp = F1 / det
     t = t_scaled * rcp
-    if t < t_min or t > t_max:
+    # -0.0 passes "t >= 0", but it is a hit behind the origin rounded to zero: with t_min >= 0 the
+    # slab test never reaches such a triangle, so brute force must not count it either
+    if t < t_min or t > t_max or (t_min >= F0 and np.signbit(t)):
         return False, F0, F0, F0
     return True, t, v * rcp, w * rcp
 

@@ -1,0 +1,221 @@
+"""SBVH (``sbvh``, the paper's BinnedS) specifics: spatial splits happen where sizes mix and lower
+the SAH below ``binned``'s, the reference budget holds, unsplitting on and off, split pieces are
+conservative and cover their triangles, degenerate input, determinism across thread counts.
+(The library-wide checks run on it too: test_builders.py, test_adversarial.py, test_real_scenes.py.)"""
+
+from __future__ import annotations
+
+import json
+
+import numba
+import numpy as np
+import pytest
+from conftest import grid_mesh, mixed_mesh, rays_at, triangle_soup
+from reference import assert_hits_match, brute_force_closest
+
+import bonsai_bvh
+from bonsai_bvh.builders.sbvh import clip_box
+
+
+def _sample_triangle(tri, k, rng):
+    """``k`` points on the triangle ``(3, 3)``, corners and edge midpoints included (float64)."""
+    u = rng.random((k, 2))
+    u = np.where(u.sum(1, keepdims=True) > 1, 1 - u, u)
+    pts = tri[0] + u[:, :1] * (tri[1] - tri[0]) + u[:, 1:] * (tri[2] - tri[0])
+    return np.concatenate([pts, tri, (tri + np.roll(tri, 1, axis=0)) / 2])
+
+
+def _hits_exact(bvh, v, f, n_rays=300, seed=7):
+    o, d = rays_at(v, n_rays, seed=seed)
+    ref = brute_force_closest(v, f, o, d)
+    for width in (2, 4):
+        assert_hits_match(bvh.intersect(o, d, width=width), ref, v, f, o, d)
+    np.testing.assert_array_equal(bvh.occluded(o, d), ref[1] >= 0)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return mixed_mesh(seed=0)
+
+
+@pytest.fixture(scope="module")
+def mixed_sbvh(mixed):
+    v, f = mixed
+    return bonsai_bvh.build(v, f, method="sbvh")
+
+
+def test_spatial_splits_happen_and_lower_the_sah(mixed, mixed_sbvh):
+    v, f = mixed
+    bvh = mixed_sbvh
+    st = bvh.stats()["builder"]
+    assert st["spatial_splits"] > 0 and st["duplicated"] > 0
+    assert bvh.n_references > len(f) and st["references"] == bvh.n_references
+    assert bvh.sah() < bonsai_bvh.build(v, f, method="binned").sah()
+    assert bvh.check() == []
+    _hits_exact(bvh, v, f)
+
+
+def test_stats_are_data(mixed_sbvh):
+    st = mixed_sbvh.stats()["builder"]
+    for key in ("references", "spatial_splits", "object_splits", "unsplit", "budget_exhausted",
+                "peak_reference_bytes", "spatial_tried", "forced_unsplit", "reference_capacity"):
+        assert key in st
+    json.dumps(st)
+    assert st["peak_reference_bytes"] >= st["reference_capacity"] * 28
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_hits_equal_brute_force_on_meshes_that_need_splitting(seed):
+    v, f = mixed_mesh(seed=seed)
+    bvh = bonsai_bvh.build(v, f, method="sbvh", max_leaf_size=4)
+    assert bvh.check() == []
+    assert bvh.nodes.count.max() <= 4
+    _hits_exact(bvh, v, f, seed=seed)
+
+
+@pytest.mark.parametrize("name", ["soup", "grid"])
+def test_hits_equal_brute_force(name):
+    v, f = triangle_soup(1200, seed=4, size=1.0) if name == "soup" else grid_mesh(16, 16)
+    bvh = bonsai_bvh.build(v, f, method="sbvh", alpha=0.0)  # spatial splits tried everywhere
+    assert bvh.check() == []
+    _hits_exact(bvh, v, f)
+
+
+def test_pieces_cover_every_triangle(mixed, mixed_sbvh):
+    v, f = mixed
+    bvh = mixed_sbvh
+    rng = np.random.default_rng(1)
+    order = np.argsort(bvh.prim_ids, kind="stable")
+    starts = np.searchsorted(bvh.prim_ids[order], np.arange(len(f)))
+    ends = np.searchsorted(bvh.prim_ids[order], np.arange(len(f)), side="right")
+    split = np.flatnonzero(ends - starts > 1)
+    assert split.size > 0
+    for fc in split:
+        refs = order[starts[fc]:ends[fc]]
+        pts = _sample_triangle(v[f[fc]].astype(np.float64), 60, rng)
+        covered = np.zeros(len(pts), bool)
+        for r in refs:
+            covered |= ((pts >= bvh.ref_lower[r]) & (pts <= bvh.ref_upper[r])).all(1)
+        assert covered.all(), f"face {fc}: {(~covered).sum()} points of its triangle in none of its pieces"
+
+
+def test_clip_box_is_conservative():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        scale = rng.choice([1e-3, 1.0, 1e3])
+        v = (rng.standard_normal((3, 3)) * scale + rng.standard_normal(3) * scale * rng.choice([0, 10])).astype(
+            np.float32)
+        lo, hi = v.min(0), v.max(0)
+        rlo = (lo + (hi - lo) * rng.random(3) * 0.3).astype(np.float32)  # an already clipped reference
+        rhi = (hi - (hi - lo) * rng.random(3) * 0.3).astype(np.float32)
+        axis = int(rng.integers(3))
+        p = np.float32(rlo[axis] + (rhi[axis] - rlo[axis]) * rng.random())
+        res = clip_box(*v.ravel(), axis, p, *rlo, *rhi)
+        oks, boxes = res[:2], np.array(res[2:], np.float32).reshape(2, 6)
+        for s in range(2):
+            if oks[s]:
+                assert (boxes[s, :3] >= rlo).all() and (boxes[s, 3:] <= rhi).all()
+                assert (boxes[s, 3 + axis] <= p) if s == 0 else (boxes[s, axis] >= p)
+        pts = _sample_triangle(v.astype(np.float64), 200, rng)
+        for q in pts[((pts >= rlo) & (pts <= rhi)).all(1)]:
+            s = 0 if q[axis] <= p else 1
+            assert oks[s], "a part holding triangle points was reported empty"
+            assert (q >= boxes[s, :3]).all() and (q <= boxes[s, 3:]).all()
+
+
+@pytest.mark.parametrize("cap", [1.0, 1.02, 1.2, 2.0])
+def test_reference_budget_holds(mixed, cap):
+    v, f = mixed
+    bvh = bonsai_bvh.build(v, f, method="sbvh", max_references=cap, alpha=0.0)
+    st = bvh.stats()["builder"]
+    assert bvh.n_references <= int(np.floor(cap * len(f)))
+    assert st["reference_capacity"] == max(len(f), int(np.floor(cap * len(f))))
+    assert bvh.check() == []
+    if cap == 1.0:
+        assert bvh.n_references == len(f) and st["spatial_splits"] == 0 and st["spatial_tried"] == 0
+    if cap == 1.02:
+        assert st["budget_exhausted"]
+    _hits_exact(bvh, v, f, n_rays=120)
+
+
+def test_alpha_one_means_no_spatial_splits(mixed):
+    v, f = mixed
+    bvh = bonsai_bvh.build(v, f, method="sbvh", alpha=1.0)
+    assert bvh.n_references == len(f)
+    assert bvh.stats()["builder"]["spatial_splits"] == 0
+    # then it is a binned builder: the same SAH as binned's
+    assert bvh.sah() == pytest.approx(bonsai_bvh.build(v, f, method="binned").sah(), rel=1e-6)
+
+
+@pytest.mark.parametrize("unsplitting", [True, False])
+def test_unsplitting_on_and_off(mixed, unsplitting):
+    v, f = mixed
+    bvh = bonsai_bvh.build(v, f, method="sbvh", unsplitting=unsplitting)
+    st = bvh.stats()["builder"]
+    assert bvh.check() == []
+    assert st["spatial_splits"] > 0
+    assert (st["unsplit"] > 0) if unsplitting else (st["unsplit"] == 0)
+    _hits_exact(bvh, v, f, n_rays=200)
+
+
+def _degenerate_meshes():
+    rng = np.random.default_rng(5)
+    same = np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (40, 1))  # one triangle 40 times
+    star = []  # triangles symmetric about the origin: all centroids equal
+    for k in range(30):
+        a = rng.standard_normal(3)
+        b = rng.standard_normal(3)
+        star += [a, b, -a - b]
+    points = np.repeat(rng.random((20, 3)), 3, axis=0)  # zero-area faces (all three vertices equal)
+    line = np.stack([np.linspace(0, 1, 90), np.linspace(0, 2, 90), np.zeros(90)], 1)  # collinear vertices
+    flat = grid_mesh(8, 8, z_amp=0.0)  # every box flat in z
+    out = {"same": same, "star": np.array(star, np.float32), "points": points.astype(np.float32),
+           "line": line.astype(np.float32)}
+    meshes = {k: (v, np.arange(len(v), dtype=np.int32).reshape(-1, 3)) for k, v in out.items()}
+    meshes["flat"] = flat
+    big = np.array([[-10, -10, 0], [10, -10, 0], [0, 10, 0]], np.float32)  # huge over a degenerate pile
+    vv = np.concatenate([big, same])
+    meshes["big_over_same"] = (vv, np.arange(len(vv), dtype=np.int32).reshape(-1, 3))
+    return meshes
+
+
+@pytest.mark.parametrize("name", list(_degenerate_meshes()))
+@pytest.mark.parametrize("max_leaf", [1, 4])
+def test_degenerate_input_terminates_and_stays_correct(name, max_leaf):
+    v, f = _degenerate_meshes()[name]
+    for kw in ({}, {"alpha": 0.0, "max_references": 4.0}):
+        bvh = bonsai_bvh.build(v, f, method="sbvh", max_leaf_size=max_leaf, **kw)
+        assert bvh.check() == []
+        assert bvh.nodes.count.max() <= max_leaf
+        assert bvh.n_references <= int(np.floor(kw.get("max_references", 2.0) * len(f)))
+        o, d = rays_at(v, 60, seed=3)
+        ref = brute_force_closest(v, f, o, d)
+        assert_hits_match(bvh.intersect(o, d), ref, v, f, o, d, exact=name not in ("same", "big_over_same"))
+
+
+def _large_mixed():
+    """Above the parallel task threshold, with splitting to do: a soup under long thin slivers."""
+    v, f = triangle_soup(9000, seed=8, spread=40, size=0.3)
+    rng = np.random.default_rng(2)
+    s = []
+    for _ in range(60):
+        p, q = rng.random(3) * 40, rng.random(3) * 40
+        s += [p, q, q + rng.standard_normal(3) * 0.05]
+    s = np.array(s, np.float32)
+    return np.concatenate([v, s]), np.concatenate([f, len(v) + np.arange(len(s), dtype=np.int32).reshape(-1, 3)])
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs at least 2 Numba threads")
+def test_thread_count_does_not_change_the_tree():
+    v, f = _large_mixed()
+    a = bonsai_bvh.build(v, f, method="sbvh", n_threads=1)
+    b = bonsai_bvh.build(v, f, method="sbvh", n_threads=2)
+    assert a.stats()["builder"]["parallel_tasks"] > 1 and a.stats()["builder"]["spatial_splits"] > 0
+    for x, y in zip(a.nodes, b.nodes):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.prim_ids, b.prim_ids)
+    np.testing.assert_array_equal(a.ref_lower, b.ref_lower)
+    np.testing.assert_array_equal(a.ref_upper, b.ref_upper)
+    assert a.stats()["builder"] == b.stats()["builder"]
+    assert a.check() == []
+    _hits_exact(a, v, f, n_rays=100)
