@@ -60,7 +60,8 @@ def test_pruning_opens_the_big_mini_trees():
     v, f = mixed_mesh(seed=5)
     off = bonsai_bvh.build(v, f, method="bonsai", mini_tree_size=64, pruning_threshold=float("inf"))
     on = bonsai_bvh.build(v, f, method="bonsai", mini_tree_size=64)
-    assert on.build_stats["pruned_nodes"] > 0
+    assert on.build_stats["pruned_nodes"] > 0 and on.build_stats["mini_trees_pruned"] > 0
+    assert off.build_stats["mini_trees_pruned"] == 0
     assert on.sah() < off.sah()
 
 

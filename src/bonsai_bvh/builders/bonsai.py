@@ -302,6 +302,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, extra_s
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
+             "mini_trees_pruned": int(deleted[roots].sum()),
              "top_tree_leaves": int(k), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
              **(extra_stats or {})}
     return BuildResult(pool, -1, References(lower, upper, face), timer.phases, stats, head=head)
