@@ -64,7 +64,6 @@ class Progress:
 
 
 def _dispatchers():
-    import numba.core.registry as _  # noqa: F401  (numba is imported by the kernels anyway)
     from numba.core.dispatcher import Dispatcher
 
     seen = []

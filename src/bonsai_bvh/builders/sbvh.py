@@ -72,7 +72,8 @@ from numba import prange
 from ..kernels.aabb import half_area, half_area32, union_box
 from ..kernels.clip import clip_box, tri_coords
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import add_centroid, centroid_bounds, rows_box, swap_rows
+from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
+                            rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
 from ..layouts.binary import new_pool
 from ..options import SBVHOptions
@@ -83,7 +84,6 @@ from .common import BuildResult, PhaseTimer, References
 from .topdown import START, child_pair
 
 INF32 = np.float32(np.inf)
-REF_BYTES = 3 * 4 + 3 * 4 + 4  # lower, upper, face
 
 # decisions for a straddler of a spatial split (flags)
 WHOLE_LEFT, WHOLE_RIGHT, DUPLICATE, PIECE_LEFT, PIECE_RIGHT = 1, 2, 3, 4, 5
@@ -107,28 +107,6 @@ def new_spatial_scratch(sb):
     return (np.empty((3, sb, 6), np.float32), np.empty((3, sb), np.int64), np.empty((3, sb), np.int64),
             np.empty((3, sb + 1), np.float32), np.empty((3, sb), np.float64), np.empty((3, sb), np.int64),
             np.empty((3, 3), np.float32), np.empty((2, 6), np.float32), np.empty((2, 6), np.float32))
-
-
-@kernel
-def _box_area(bx):
-    return half_area(bx[0], bx[1], bx[2], bx[3], bx[4], bx[5])
-
-
-@kernel
-def _grown_area(bx, l0, l1, l2, h0, h1, h2):
-    """Half area of box ``bx`` (6 floats) grown by the box ``l, h``."""
-    return half_area(min(bx[0], l0), min(bx[1], l1), min(bx[2], l2),
-                     max(bx[3], h0), max(bx[4], h1), max(bx[5], h2))
-
-
-@kernel
-def _grow(bx, l0, l1, l2, h0, h1, h2):
-    bx[0] = min(bx[0], l0)
-    bx[1] = min(bx[1], l1)
-    bx[2] = min(bx[2], l2)
-    bx[3] = max(bx[3], h0)
-    bx[4] = max(bx[4], h1)
-    bx[5] = max(bx[5], h2)
 
 
 @kernel
@@ -412,16 +390,6 @@ def rows_area(lower, upper, b, e):
 
 
 @kernel
-def _move_up(lower, upper, face, src, dst, count):
-    """Move rows ``[src, src + count)`` to ``[dst, dst + count)``, ``dst >= src`` (copy backwards)."""
-    for k in range(count - 1, -1, -1):
-        for c in range(3):
-            lower[dst + k, c] = lower[src + k, c]
-            upper[dst + k, c] = upper[src + k, c]
-        face[dst + k] = face[src + k]
-
-
-@kernel
 def _write_row(lower, upper, r, v0, v1, v2, v3, v4, v5):
     lower[r, 0] = v0
     lower[r, 1] = v1
@@ -482,13 +450,13 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
                 x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0],
                 upper[r, 1], upper[r, 2])
             if lok:
-                _grow(fb[0], L0, L1, L2, L3, L4, L5)
+                grow_box(fb[0], L0, L1, L2, L3, L4, L5)
                 f_nl += 1
             if rok:
-                _grow(fb[1], R0, R1, R2, R3, R4, R5)
+                grow_box(fb[1], R0, R1, R2, R3, R4, R5)
                 f_nr += 1
-    fa_l = _box_area(fb[0])
-    fa_r = _box_area(fb[1])
+    fa_l = box_area(fb[0])
+    fa_r = box_area(fb[1])
     c_split = fa_l * f_nl + fa_r * f_nr
     for r in range(lt, gt):
         l0, l1, l2 = lower[r, 0], lower[r, 1], lower[r, 2]
@@ -498,8 +466,8 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
             x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, l0, l1, l2, h0, h1, h2)
         if lok and rok:
             # unsplitting (Stich et al. 4.4): keep it whole on a side when that is cheaper than the split
-            c_wl = _grown_area(fb[0], l0, l1, l2, h0, h1, h2) * f_nl + fa_r * (f_nr - 1)
-            c_wr = fa_l * (f_nl - 1) + _grown_area(fb[1], l0, l1, l2, h0, h1, h2) * f_nr
+            c_wl = grown_area(fb[0], l0, l1, l2, h0, h1, h2) * f_nl + fa_r * (f_nr - 1)
+            c_wr = fa_l * (f_nl - 1) + grown_area(fb[1], l0, l1, l2, h0, h1, h2) * f_nr
             d = WHOLE_LEFT if c_wl <= c_wr else WHOLE_RIGHT
             if extra < free:
                 if not unsplitting or c_split < min(c_wl, c_wr):
@@ -509,33 +477,33 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
             else:
                 stats[ST_FORCED] += 1
             if d == DUPLICATE:
-                _grow(lb, L0, L1, L2, L3, L4, L5)
-                _grow(rb, R0, R1, R2, R3, R4, R5)
+                grow_box(lb, L0, L1, L2, L3, L4, L5)
+                grow_box(rb, R0, R1, R2, R3, R4, R5)
                 nl += 1
                 nr += 1
                 extra += 1
             elif d == WHOLE_LEFT:
-                _grow(lb, l0, l1, l2, h0, h1, h2)
+                grow_box(lb, l0, l1, l2, h0, h1, h2)
                 nl += 1
             else:
-                _grow(rb, l0, l1, l2, h0, h1, h2)
+                grow_box(rb, l0, l1, l2, h0, h1, h2)
                 nr += 1
         elif lok:  # the triangle's part inside the box lies below the plane
             d = PIECE_LEFT
-            _grow(lb, L0, L1, L2, L3, L4, L5)
+            grow_box(lb, L0, L1, L2, L3, L4, L5)
             nl += 1
         elif rok:
             d = PIECE_RIGHT
-            _grow(rb, R0, R1, R2, R3, R4, R5)
+            grow_box(rb, R0, R1, R2, R3, R4, R5)
             nr += 1
         else:  # no part found (a conservative box beside its triangle): keep it whole, left
             d = WHOLE_LEFT
-            _grow(lb, l0, l1, l2, h0, h1, h2)
+            grow_box(lb, l0, l1, l2, h0, h1, h2)
             nl += 1
         flags[r] = d
     if nl == 0 or nr == 0:
         return lt, gt, nl, nr, extra, np.inf
-    return lt, gt, nl, nr, extra, _box_area(lb) * nl + _box_area(rb) * nr
+    return lt, gt, nl, nr, extra, box_area(lb) * nl + box_area(rb) * nr
 
 
 @kernel
@@ -688,13 +656,13 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
     cl = nl + fl
     if not flip:  # [left | right | free] -> [left | free_l | right | free_r]
         if fl > 0:
-            _move_up(lower, upper, face, m, m + fl, nr)
+            move_rows_up(lower, upper, face, m, m + fl, nr)
         bl = b
         br = b + cl
     else:  # [right | left | free] -> [right | free_r | left | free_l]
         fr = free - fl
         if fr > 0:
-            _move_up(lower, upper, face, m, m + fr, nl)
+            move_rows_up(lower, upper, face, m, m + fr, nl)
         br = b
         bl = b + nr + fr
     c = child_pair(s, side, 0, cl, cap)

@@ -36,43 +36,14 @@ import math
 import numpy as np
 from numba import prange
 
-from ..kernels.aabb import half_area
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import centroid_bounds, partition_plane, swap_rows
+from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, move_rows_up,
+                            partition_plane, swap_rows, union_area)
 
 INF32 = np.float32(np.inf)
-REF_BYTES = 3 * 4 + 3 * 4 + 4  # lower, upper, face
 
 FINAL, KEEP, SPLIT = -1, 0, 1
-
-
-@kernel
-def _grow(box, lo0, lo1, lo2, hi0, hi1, hi2):
-    box[0] = min(box[0], lo0)
-    box[1] = min(box[1], lo1)
-    box[2] = min(box[2], lo2)
-    box[3] = max(box[3], hi0)
-    box[4] = max(box[4], hi1)
-    box[5] = max(box[5], hi2)
-
-
-@kernel
-def _area(box):
-    return half_area(box[0], box[1], box[2], box[3], box[4], box[5])
-
-
-@kernel
-def _union_area(a, b):
-    return half_area(min(a[0], b[0]), min(a[1], b[1]), min(a[2], b[2]),
-                     max(a[3], b[3]), max(a[4], b[4]), max(a[5], b[5]))
-
-
-@kernel
-def _empty(box):
-    for c in range(3):
-        box[c] = INF32
-        box[3 + c] = -INF32
 
 
 @kernel
@@ -105,7 +76,7 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
     dl, dr, ol, orr, sl, sr, ml, mr = (boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5],
                                        boxes[6], boxes[7])
     for k in range(8):
-        _empty(boxes[k])
+        clear_bounds(boxes[k])
     pieces = np.empty((2, 6), np.float32)
     n_dl = n_dr = n_ol = n_or = n_sl = n_sr = 0
     n_two = 0
@@ -114,33 +85,33 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
         if lower[r, axis] < p < upper[r, axis]:
             # a straddler: the plain partition keeps it whole on its centroid's side ...
             if left_side:
-                _grow(ol, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                grow_box(ol, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 n_ol += 1
             else:
-                _grow(orr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                grow_box(orr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 n_or += 1
             # ... splitting gives its parts on both sides
             lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
             if lok:
-                _grow(sl, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
+                grow_box(sl, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
                 n_sl += 1
             if rok:
-                _grow(sr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
+                grow_box(sr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
                 n_sr += 1
             if lok and rok:
                 n_two += 1
         elif left_side:
-            _grow(dl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            grow_box(dl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
             n_dl += 1
         else:
-            _grow(dr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            grow_box(dr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
             n_dr += 1
     n_l_keep = n_dl + n_ol
     if n_l_keep == 0 or n_l_keep == n:  # the midpoint fell on the lower bound (adjacent floats)
         return FINAL, -1, np.float32(0), 0, 0.0, 0.0
-    cost_keep = _union_area(dl, ol) * n_l_keep + _union_area(dr, orr) * (n_dr + n_or)
+    cost_keep = union_area(dl, ol) * n_l_keep + union_area(dr, orr) * (n_dr + n_or)
     if not per_reference:
-        cost_split = _union_area(dl, sl) * (n_dl + n_sl) + _union_area(dr, sr) * (n_dr + n_sr)
+        cost_split = union_area(dl, sl) * (n_dl + n_sl) + union_area(dr, sr) * (n_dr + n_sr)
         extra = n_two
     else:
         # each straddler on its own: splitting grows the disjoint boxes by its two parts, keeping
@@ -148,8 +119,8 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
         for k in range(6):
             ml[k] = dl[k]
             mr[k] = dr[k]
-        a_dl = _area(dl)
-        a_dr = _area(dr)
+        a_dl = box_area(dl)
+        a_dr = box_area(dr)
         m_l = n_dl
         m_r = n_dr
         extra = 0
@@ -161,30 +132,30 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
             left_side = lower[r, axis] + upper[r, axis] < plane2
             lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
             if lok and rok:
-                d_split = ((_union_area(dl, pieces[0]) - a_dl) * n_dl + _union_area(dl, pieces[0])
-                           + (_union_area(dr, pieces[1]) - a_dr) * n_dr + _union_area(dr, pieces[1]))
+                d_split = ((union_area(dl, pieces[0]) - a_dl) * n_dl + union_area(dl, pieces[0])
+                           + (union_area(dr, pieces[1]) - a_dr) * n_dr + union_area(dr, pieces[1]))
                 for c in range(3):
                     whole[c] = lower[r, c]
                     whole[3 + c] = upper[r, c]
                 if left_side:
-                    d_keep = (_union_area(dl, whole) - a_dl) * n_dl + _union_area(dl, whole)
+                    d_keep = (union_area(dl, whole) - a_dl) * n_dl + union_area(dl, whole)
                 else:
-                    d_keep = (_union_area(dr, whole) - a_dr) * n_dr + _union_area(dr, whole)
+                    d_keep = (union_area(dr, whole) - a_dr) * n_dr + union_area(dr, whole)
                 if d_split < d_keep:
                     flags[r] = 1
             if flags[r] == 1:
-                _grow(ml, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
-                _grow(mr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
+                grow_box(ml, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
+                grow_box(mr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
                 m_l += 1
                 m_r += 1
                 extra += 1
             elif left_side:
-                _grow(ml, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                grow_box(ml, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 m_l += 1
             else:
-                _grow(mr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                grow_box(mr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 m_r += 1
-        cost_split = _area(ml) * m_l + _area(mr) * m_r
+        cost_split = box_area(ml) * m_l + box_area(mr) * m_r
     if cost_split < cost_keep:
         return SPLIT, axis, plane2, extra, cost_keep, cost_split
     return KEEP, axis, plane2, 0, cost_keep, cost_split
@@ -227,16 +198,6 @@ def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q):
         face[q] = face[r]
         return True, q + 1
     return lok, q
-
-
-@kernel
-def _move_up(lower, upper, face, src, dst, count):
-    """Move rows ``[src, src + count)`` to ``[dst, dst + count)``, ``dst >= src`` (copy backwards)."""
-    for k in range(count - 1, -1, -1):
-        for c in range(3):
-            lower[dst + k, c] = lower[src + k, c]
-            upper[dst + k, c] = upper[src + k, c]
-        face[dst + k] = face[src + k]
 
 
 @kernel
@@ -291,7 +252,7 @@ def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, pl
     free = cap - used
     free_left = free * n_left // used
     if free_left > 0:
-        _move_up(lower, upper, face, b + n_left, b + n_left + free_left, n_right)
+        move_rows_up(lower, upper, face, b + n_left, b + n_left + free_left, n_right)
     children[0, 0] = b
     children[0, 1] = n_left
     children[0, 2] = n_left + free_left

@@ -25,7 +25,6 @@ from ..kernels.aabb import half_area
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.sah import make_leaf, small_leaf
 from ..kernels.sort import argsort_float32
-from ..layouts.binary import new_pool
 from ..options import SweepOptions
 from ..registry import register_builder
 from . import topdown

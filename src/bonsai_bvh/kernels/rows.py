@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .aabb import half_area
 from .jit import kernel
 
 INF32 = np.float32(np.inf)
+REF_BYTES = 3 * 4 + 3 * 4 + 4
+"""Bytes of one reference row: lower, upper, face."""
 
 
 @kernel
@@ -105,3 +108,44 @@ def partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb):
         i += 1
         j -= 1
     return i
+
+
+@kernel
+def move_rows_up(lower, upper, face, src, dst, count):
+    """Move rows ``[src, src + count)`` to ``[dst, dst + count)``, ``dst >= src`` (copied backwards,
+    so the ranges may overlap)."""
+    for k in range(count - 1, -1, -1):
+        for c in range(3):
+            lower[dst + k, c] = lower[src + k, c]
+            upper[dst + k, c] = upper[src + k, c]
+        face[dst + k] = face[src + k]
+
+
+@kernel
+def grow_box(box, l0, l1, l2, h0, h1, h2):
+    """Grow the 6-float box ``box`` (lower xyz, upper xyz) by the box ``l, h``."""
+    box[0] = min(box[0], l0)
+    box[1] = min(box[1], l1)
+    box[2] = min(box[2], l2)
+    box[3] = max(box[3], h0)
+    box[4] = max(box[4], h1)
+    box[5] = max(box[5], h2)
+
+
+@kernel
+def box_area(box):
+    """Half area of a 6-float box."""
+    return half_area(box[0], box[1], box[2], box[3], box[4], box[5])
+
+
+@kernel
+def grown_area(box, l0, l1, l2, h0, h1, h2):
+    """Half area of the 6-float box ``box`` grown by the box ``l, h``."""
+    return half_area(min(box[0], l0), min(box[1], l1), min(box[2], l2),
+                     max(box[3], h0), max(box[4], h1), max(box[5], h2))
+
+
+@kernel
+def union_area(a, b):
+    """Half area of the union of two 6-float boxes."""
+    return grown_area(a, b[0], b[1], b[2], b[3], b[4], b[5])

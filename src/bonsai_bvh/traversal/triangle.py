@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import inline, parallel_kernel
 
 F1 = np.float32(1.0)
 F0 = np.float32(0.0)

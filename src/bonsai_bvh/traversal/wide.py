@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import inline, parallel_kernel
 from .triangle import ray_setup, watertight
 
 ROBUST = np.float32(1.0 + 2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
