@@ -77,6 +77,35 @@ def claims(data) -> list[str]:
     if n:
         out.append(f"- **Lower SAH**: BonsaiS has the lowest SAH of all our builders on **{lower} of {n}** scenes: "
                    + "; ".join(lines) + ".")
+    lower = 0
+    lines = []
+    others = ("sweep", "binned", "bonsai", "binned_pre")
+    for sc in scenes:
+        rows = _rows(sc, t)
+        if "bonsais" not in rows or not set(others) <= set(rows):
+            continue
+        best = min((rows[m]["sah"], m) for m in others)
+        lower += rows["bonsais"]["sah"] < best[0]
+        lines.append(f"{sc['scene'].split('.')[0]} {100 * (rows['bonsais']['sah'] / best[0] - 1):+.1f} %")
+    if lines:
+        out.append(f"- **Lower SAH than the builders without spatial splits and than pre-splitting** "
+                   f"(sweep, binned, bonsai, binned_pre; the slides' comparison): lower on **{lower} of {len(lines)}** "
+                   f"scenes; BonsaiS against the best of them: " + ", ".join(lines) + ".")
+    # BonsaiS against Bonsai and SweepSAH (the paper: it traces faster on scenes with mixed sizes)
+    for ray_set in ("primary", "diffuse"):
+        lines = []
+        wins = 0
+        for sc in scenes:
+            rows = _rows(sc, t)
+            if not {"bonsais", "bonsai", "sweep"} <= set(rows):
+                continue
+            r = _rate(rows["bonsais"], ray_set)
+            ref = max(_rate(rows["bonsai"], ray_set), _rate(rows["sweep"], ray_set))
+            wins += r > ref
+            lines.append(f"{sc['scene'].split('.')[0]} x{r / ref:.2f}")
+        if lines:
+            out.append(f"- **BonsaiS traces faster than Bonsai and SweepSAH** ({ray_set} rays, closest hit, against the "
+                       f"faster of the two): on **{wins} of {len(lines)}** scenes: " + ", ".join(lines) + ".")
     # 4. builds faster than pre-splitting
     faster = 0
     n = 0
