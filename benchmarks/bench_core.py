@@ -19,22 +19,13 @@ import json
 import os
 import platform
 import sys
-import time
 
 import numpy as np
 
 import bonsai_bvh
 from bonsai_bvh.bench.peers import EmbreeX
+from bonsai_bvh.bench.suite import _median_time
 from bonsai_bvh.rays import frame_scene
-
-
-def median_time(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def bench_mesh(path, methods, threads, size, repeats):
@@ -51,7 +42,7 @@ def bench_mesh(path, methods, threads, size, repeats):
         et, ef = peer.intersect(o, d)
         embree = {"build_s": b, "rays_per_s": {}}
         for t in threads:
-            embree["rays_per_s"][t] = len(o) / median_time(lambda: peer.intersect(o, d, threads=t), 3)
+            embree["rays_per_s"][t] = len(o) / _median_time(lambda: peer.intersect(o, d, threads=t), 3)
         rows.append(("embree", None, b, None, embree["rays_per_s"], None))
     else:
         print(f"  embree skipped: {why}", file=sys.stderr)
@@ -62,7 +53,7 @@ def bench_mesh(path, methods, threads, size, repeats):
             bvh = builds[-1]
             bt = float(np.median([x.build_seconds for x in builds]))
             hits = bvh.intersect(o, d, n_threads=t)
-            rate = len(o) / median_time(lambda: bvh.intersect(o, d, n_threads=t), 3)
+            rate = len(o) / _median_time(lambda: bvh.intersect(o, d, n_threads=t), 3)
             mism = float((hits.face != ef).mean()) if embree else None
             rows.append((m, t, bt, bvh.stats(), {t: rate}, mism))
     return mesh, rows, embree

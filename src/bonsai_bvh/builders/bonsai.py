@@ -32,7 +32,7 @@ from numba import prange
 
 from ..kernels.aabb import half_area
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import centroid_bounds, partition_plane
+from ..kernels.rows import centroid_bounds, midpoint_plane, partition_plane
 from ..kernels.sort import argsort_float32
 from ..layouts.binary import compact, new_pool
 from ..options import BonsaiOptions
@@ -62,15 +62,9 @@ def split_group(lower, upper, face, b, e, cb, t_max, left_cb, right_cb):
     centroids that the midpoint cannot separate)."""
     if e - b <= t_max:
         return -1
-    axis = 0
-    ext = cb[3] - cb[0]
-    for a in range(1, 3):
-        if cb[3 + a] - cb[a] > ext:
-            ext = cb[3 + a] - cb[a]
-            axis = a
-    if not ext > 0:
+    axis, plane2 = midpoint_plane(cb)
+    if axis < 0:
         return -1
-    plane2 = (cb[axis] + cb[3 + axis]) * np.float32(0.5)
     m = partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb)
     if m == b or m == e:  # the plane fell on the lower bound (adjacent floats): cannot split
         return -1

@@ -38,27 +38,12 @@ from numba import prange
 
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, move_rows_up,
-                            partition_plane, swap_rows, union_area)
+from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, midpoint_plane,
+                            move_rows_up, partition_plane, swap_rows, union_area)
 
 INF32 = np.float32(np.inf)
 
 FINAL, KEEP, SPLIT = -1, 0, 1
-
-
-@kernel
-def plane_of(cb):
-    """Widest axis of the doubled centroid bounds ``cb`` and its midpoint: ``(axis, plane2)``;
-    axis -1 when all centroids coincide."""
-    axis = 0
-    ext = cb[3] - cb[0]
-    for a in range(1, 3):
-        if cb[3 + a] - cb[a] > ext:
-            ext = cb[3 + a] - cb[a]
-            axis = a
-    if not ext > 0:
-        return -1, np.float32(0)
-    return axis, (cb[axis] + cb[3 + axis]) * np.float32(0.5)
 
 
 @kernel
@@ -69,7 +54,7 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
     ``flags[r]`` records which straddlers to split. ``boxes`` is ``(10, 6)`` float32 scratch."""
     if n <= t_max:
         return FINAL, -1, np.float32(0), 0, 0.0, 0.0
-    axis, plane2 = plane_of(cb)
+    axis, plane2 = midpoint_plane(cb)
     if axis < 0:
         return FINAL, -1, np.float32(0), 0, 0.0, 0.0
     p = plane2 * np.float32(0.5)

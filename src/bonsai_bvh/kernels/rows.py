@@ -85,6 +85,21 @@ def clear_bounds(cb):
 
 
 @kernel
+def midpoint_plane(cb):
+    """Bonsai's plane: the widest axis of the doubled centroid bounds ``cb`` and the middle of that
+    extent, ``(axis, plane2)`` in doubled-centroid units; axis -1 when all centroids coincide."""
+    axis = 0
+    ext = cb[3] - cb[0]
+    for a in range(1, 3):
+        if cb[3 + a] - cb[a] > ext:
+            ext = cb[3 + a] - cb[a]
+            axis = a
+    if not ext > 0:
+        return -1, np.float32(0)
+    return axis, (cb[axis] + cb[3 + axis]) * np.float32(0.5)
+
+
+@kernel
 def partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb):
     """Hoare partition of rows ``[b, e)`` by doubled centroid: ``lower + upper < plane2`` on ``axis``
     first. Returns the split position; the centroid bounds of the two sides are written to
