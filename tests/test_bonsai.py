@@ -75,7 +75,8 @@ def test_repeat_rule_reaches_ten_leaves_per_mini_tree():
 
 def test_auto_mini_tree_size():
     assert auto_mini_tree_size(1000) == 512
-    assert auto_mini_tree_size(262_205) == 4096
+    assert auto_mini_tree_size(262_205) == 1024
+    assert auto_mini_tree_size(262_205, 64) == 4096
     assert auto_mini_tree_size(10_000_000) == 8192
     for n in (10**4, 10**5, 10**6):
         t = auto_mini_tree_size(n)

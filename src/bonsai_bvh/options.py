@@ -144,7 +144,8 @@ class BonsaiOptions(BuildOptions):
     parallel, pruning, sweep SAH top tree."""
 
     mini_tree_size: int | str = option("auto", "largest group of the midpoint partition (mini tree size T); "
-                                       "'auto': a power of two from the scene size (see builders/bonsai.py)",
+                                       "'auto': the power of two nearest N/256 (bonsai) or N/64 (bonsais) "
+                                       "in [512, 8192]",
                                        "choice", 2, 1 << 24, choices=("auto",))
     pruning_threshold: float = option(0.95, "open mini-tree nodes whose area exceeds this fraction of the mean "
                                       "mini-tree root area (the authors' 0.95; inf: no pruning)", "float_inf", 0.0,

@@ -22,7 +22,7 @@ D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf; each to
    becomes a copy of its promoted node, linked to that node's children in the mini-tree pool
    (``layouts.binary.compact(head=...)``).
 
-``T`` ("auto"): see :func:`auto_mini_tree_size`.
+``T`` ("auto"): see :func:`auto_mini_tree_size` (the power of two nearest N/256 in [512, 8192]).
 """
 
 from __future__ import annotations
@@ -42,15 +42,17 @@ from .common import BuildResult, PhaseTimer, References
 from .sweep import pack_boxes, sort_axes, sweep_subtree, write_box
 
 
-def auto_mini_tree_size(n: int) -> int:
-    """The default ``T``: the power of two nearest ``n / 64``, clamped to [512, 8192].
+def auto_mini_tree_size(n: int, refs_per_group: int = 256) -> int:
+    """The default ``T``: the power of two nearest ``n / refs_per_group``, clamped to [512, 8192].
 
     Between 512 and 8192 "based on the overall scene size" is all the paper says; the authors'
-    code used 8192. ``n / 64`` keeps 64 or more groups, enough to balance the parallel mini-tree
-    phase, while groups of a few thousand references stay in a core's cache. Measured on the
-    real scenes (CHANGELOG.md, issue notes).
+    code used 8192. Measured on the 13 scenes of ``../shared/scenes`` by the work per ray (node
+    visits + triangle tests, which do not depend on timing noise) against the full sweep's, over
+    primary, AO and diffuse rays: Bonsai needs 1.011x the sweep's work with ``n / 256`` (1024 on
+    Crytek Sponza), 1.029x with ``n / 64``, and any fixed T from 512 to 8192 does no better than
+    1.011x (T = 1024); BonsaiS is insensitive (0.954x to 0.971x) and uses ``n / 64``.
     """
-    t = 1 << max(0, int(round(np.log2(max(n, 1) / 64.0))))
+    t = 1 << max(0, int(round(np.log2(max(n, 1) / float(refs_per_group)))))
     return int(min(8192, max(512, t)))
 
 
@@ -264,15 +266,14 @@ def top_tree(pool, promoted: np.ndarray, opts):
     return NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link
 
 
-def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, extra_stats=None) -> BuildResult:
-    """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) skips
-    phase A: BonsaiS brings its own partition, and its reference arrays may have gaps between the
-    groups (the pool then covers the whole capacity)."""
+def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None) -> BuildResult:
+    """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) and
+    the ``t`` that made them skip phase A: BonsaiS brings its own partition, and its reference
+    arrays may have gaps between the groups (the pool then covers the whole capacity)."""
     cap = refs.face.shape[0]
     lower, upper, face = refs
-    n = cap if groups is None else int((groups[:, 1] - groups[:, 0]).sum())
-    t = auto_mini_tree_size(n) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
     if groups is None:
+        t = auto_mini_tree_size(cap) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
         with timer.phase("partition"):
             groups = midpoint_groups(lower, upper, face, t)
     with timer.phase("mini trees"), topdown.dynamic_schedule():

@@ -22,7 +22,7 @@ def partition_for(refs: References, geometry, opts, timer: PhaseTimer):
     """Run the split partition with the options of ``bonsais`` or ``sweep_pre``; returns the
     :class:`~bonsai_bvh.builders.split_partition.Partition` and the ``T`` used."""
     n = refs.face.shape[0]
-    t = auto_mini_tree_size(n) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
+    t = auto_mini_tree_size(n, 64) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
     with timer.phase("split partition"):
         part = split_partition(refs, geometry, t, float(opts.growth), float(opts.max_references),
                                opts.split_mode == "per_reference")
@@ -37,5 +37,5 @@ def build_bonsais(refs: References, geometry, opts: BonsaiSOptions, progress) ->
     part, t = partition_for(refs, geometry, opts, timer)
     groups = part.groups.copy()
     groups[:, 1] += groups[:, 0]  # (b, n) -> (b, e)
-    return bonsai_build(References(part.lower, part.upper, part.face), opts, timer, groups=groups,
+    return bonsai_build(References(part.lower, part.upper, part.face), opts, timer, groups=groups, t=t,
                         extra_stats=part.stats)
