@@ -162,9 +162,9 @@ class BonsaiSOptions(BonsaiOptions):
                            "whenever splits do not fit (the slides' +20 %)", "float", 0.0, 10.0)
     max_references: float = option(2.0, "hard cap on references, as a multiple of the triangle count; above it "
                                    "no more triangles are split", "float", 1.0, 64.0)
-    split_mode: str = option("all", "'all': split every straddler of a group or none (the paper's two costs); "
-                             "'per_reference': decide each straddler on its own", "choice", None, None,
-                             choices=("all", "per_reference"))
+    split_mode: str = option("per_reference", "'per_reference': decide each straddler on its own (measured "
+                             "best); 'all': split every straddler of a group or none (the two costs as "
+                             "written)", "choice", None, None, choices=("per_reference", "all"))
 
 
 @dataclass(frozen=True)
@@ -175,7 +175,8 @@ class SweepPreOptions(SweepOptions):
                                        "('auto': as for bonsai)", "choice", 2, 1 << 24, choices=("auto",))
     growth: float = option(0.2, "as for bonsais", "float", 0.0, 10.0)
     max_references: float = option(2.0, "as for bonsais", "float", 1.0, 64.0)
-    split_mode: str = option("all", "as for bonsais", "choice", None, None, choices=("all", "per_reference"))
+    split_mode: str = option("per_reference", "as for bonsais", "choice", None, None,
+                             choices=("per_reference", "all"))
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@ Per scene:
   set is traced for the closest hit and for any hit (occlusion).
 * **Per method and thread count**: a warm-up build (JIT excluded), then the median of ``repeats``
   builds with the time of each phase; SAH, references per triangle, nodes, depth, bytes; the
-  throughput of each ray set (median of ``trace_repeats``); the hits compared with the first
-  peer's (or the first method's) on the same rays.
+  throughput of each ray set (median of ``trace_repeats``) and the work per ray (mean node visits
+  and triangle tests: a measure of tree quality that timing noise does not touch); the hits
+  compared with the first peer's (or the first method's) on the same rays.
 * **Peak memory** of one build per method in a child process (``bench/memory.py``): its peak
   resident set above the resident set before the build, plus what Python's allocators saw.
 * **Peers** (``bench/peers.py``) built and traced on the same rays with the same thread counts;
@@ -107,11 +108,16 @@ def _trace_ours(bvh, rays, threads, repeats):
         o, d, tmax = rays[name]
         hits = bvh.intersect(o, d, t_max=tmax, n_threads=threads)
         occ = bvh.occluded(o, d, t_max=tmax, n_threads=threads)
+        work = {}
+        for kind, any_hit in (("closest", False), ("any", True)):
+            st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=any_hit, n_threads=threads)
+            work[f"{kind}_node_visits"] = st["mean_node_visits"]
+            work[f"{kind}_triangle_tests"] = st["mean_triangle_tests"]
         out[name] = {"closest_rays_per_s": len(o) / _median_time(
                          lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads), repeats),
                      "any_rays_per_s": len(o) / _median_time(
                          lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads), repeats),
-                     "_hits": (hits.t, hits.face), "_occ": occ}
+                     **work, "_hits": (hits.t, hits.face), "_occ": occ}
     return out
 
 

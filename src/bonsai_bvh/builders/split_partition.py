@@ -12,9 +12,15 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
    reference's current box (``kernels/clip.py``), giving **SL** and **SR**.
 4. **Costs**: ``A(DL u OL)(|DL|+|OL|) + A(DR u OR)(|DR|+|OR|)`` without splitting and
    ``A(DL u SL)(|DL|+|SL|) + A(DR u SR)(|DR|+|SR|)`` with (areas of union boxes); the cheaper wins,
-   while memory allows. With ``split_mode="per_reference"`` each straddler is decided on its own
-   (does splitting it grow the two sides' disjoint boxes less than keeping it whole?) and the
-   mixed assignment is compared with the plain partition.
+   while memory allows (``split_mode="all"``: every straddler of a group is split or none).
+   The design notes leave open whether to split all straddlers or decide per reference; by
+   default (``split_mode="per_reference"``) each straddler is decided on its own: splitting it
+   grows the two sides' disjoint boxes ``A(D u part) N_D + A(D u part)`` less than keeping it
+   whole on its centroid's side? The mixed assignment is then compared with the plain partition.
+   Measured on the 13 scenes of ``../shared/scenes`` (geometric means): per reference gives SAH
+   33.12 against 33.32, 7.5 % extra references against 8.8 %, and 0.933 against 0.954 of the full
+   sweep's trace work per ray (node visits + triangle tests over primary, AO and diffuse rays),
+   for a partition 17 % slower (4 % of the build).
 5. Recurse until groups hold at most ``T`` references; then Bonsai's phases B-D.
 
 **Memory.** One array for ``(1 + growth) N`` references, filled in place. Each group owns a slice

@@ -1,0 +1,75 @@
+"""Trace work per ray of every builder on every scene: node visits + triangle tests (4-wide BVH),
+for primary, AO (any hit) and diffuse rays. Deterministic, so it compares tree quality where the
+timings of a shared machine are too noisy to.
+
+    python benchmarks/bench_work.py [SCENE ...] [--size 256] [--json out.json] [--markdown]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+import bonsai_bvh
+from bonsai_bvh.bench.suite import make_rays
+
+SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
+SETS = (("primary", False), ("ao", True), ("diffuse", False))
+
+
+def work(bvh, rays):
+    out = []
+    for name, any_hit in SETS:
+        o, d, tmax = rays[name]
+        st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=any_hit)
+        out.append(st["mean_node_visits"] + st["mean_triangle_tests"])
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("scenes", nargs="*")
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--json")
+    ap.add_argument("--markdown", action="store_true")
+    a = ap.parse_args(argv)
+    paths = a.scenes or sorted(str(p) for p in SCENES.iterdir() if p.suffix in (".gz", ".json"))
+    methods = bonsai_bvh.methods()
+    rows = []
+    for p in paths:
+        mesh = bonsai_bvh.load_mesh(p)
+        rays = make_rays(mesh, a.size, 0.1)
+        res = {"scene": Path(p).name, "triangles": mesh.n_triangles, "methods": {}}
+        for m in methods:
+            bvh = bonsai_bvh.build(mesh, method=m)
+            res["methods"][m] = {"sah": bvh.sah(), "work": work(bvh, rays),
+                                 "references_per_triangle": bvh.n_references / bvh.n_triangles}
+        rows.append(res)
+        print(res["scene"], {m: [round(x, 2) for x in v["work"]] for m, v in res["methods"].items()}, flush=True)
+        if a.json:
+            Path(a.json).write_text(json.dumps(rows, indent=1))
+    if a.markdown:
+        print(markdown(rows, methods))
+
+
+def markdown(rows, methods) -> str:
+    lines = ["| scene | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    ratios = {m: [] for m in methods}
+    for r in rows:
+        base = np.array(r["methods"]["sweep"]["work"])
+        cells = []
+        for m in methods:
+            x = np.array(r["methods"][m]["work"]) / base
+            ratios[m].append(x)
+            cells.append(" / ".join(f"{v:.2f}" for v in x))
+        lines.append(f"| {r['scene'].split('.')[0]} | " + " | ".join(cells) + " |")
+    geo = [" / ".join(f"{v:.3f}" for v in np.exp(np.log(np.array(ratios[m])).mean(0))) for m in methods]
+    lines.append("| **geometric mean** | " + " | ".join(f"**{g}**" for g in geo) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
