@@ -11,9 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 import bonsai_bvh
+from bonsai_bvh.bench.report import work_markdown
 from bonsai_bvh.bench.suite import make_rays
 
 SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
@@ -52,23 +51,8 @@ def main(argv=None):
         if a.json:
             Path(a.json).write_text(json.dumps(rows, indent=1))
     if a.markdown:
-        print(markdown(rows, methods))
+        print(work_markdown(rows, methods))
 
-
-def markdown(rows, methods) -> str:
-    lines = ["| scene | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
-    ratios = {m: [] for m in methods}
-    for r in rows:
-        base = np.array(r["methods"]["sweep"]["work"])
-        cells = []
-        for m in methods:
-            x = np.array(r["methods"][m]["work"]) / base
-            ratios[m].append(x)
-            cells.append(" / ".join(f"{v:.2f}" for v in x))
-        lines.append(f"| {r['scene'].split('.')[0]} | " + " | ".join(cells) + " |")
-    geo = [" / ".join(f"{v:.3f}" for v in np.exp(np.log(np.array(ratios[m])).mean(0))) for m in methods]
-    lines.append("| **geometric mean** | " + " | ".join(f"**{g}**" for g in geo) + " |")
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,21 @@
 """Write BENCHMARKS.md from a ``bonsai-bvh bench`` run: the tables of every scene, the machine, the
 command, and for each claim of the paper whether these numbers confirm it.
 
-    python benchmarks/make_benchmarks_md.py bench-out/bench.json > BENCHMARKS.md
+    python benchmarks/make_benchmarks_md.py bench-out/bench.json [--work work.json] [--notes notes.md] > BENCHMARKS.md
+
+``--work`` adds the table of trace work per ray written by ``benchmarks/bench_work.py --json``;
+``--notes`` inserts a hand-written Markdown file (the discussion of the numbers) after the summary.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from bonsai_bvh.bench.report import markdown
+from bonsai_bvh.bench.report import markdown, summary_markdown, work_markdown
 
 CLAIMS = "seed-slides.txt, slides 22-24 and 29"
 
@@ -140,9 +143,36 @@ def claims(data) -> list[str]:
     return out
 
 
+def work_claims(rows) -> list[str]:
+    """The tracing claims again, judged by trace work per ray (deterministic) instead of rays/s."""
+    out = []
+    for i, ray_set in enumerate(("primary", "AO", "diffuse")):
+        top2 = wins = 0
+        rank, vs = [], []
+        for r in rows:
+            w = {m: v["work"][i] for m, v in r["methods"].items()}
+            if not {"bonsais", "bonsai", "sweep"} <= set(w):
+                continue
+            order = sorted(w, key=lambda m: w[m])
+            top2 += order.index("bonsais") < 2
+            rank.append(f"{r['scene'].split('.')[0]} #{order.index('bonsais') + 1}")
+            ref = min(w["bonsai"], w["sweep"])
+            wins += w["bonsais"] < ref
+            vs.append(f"{r['scene'].split('.')[0]} x{w['bonsais'] / ref:.2f}")
+        if rank:
+            out.append(f"- **By trace work** ({ray_set} rays, node visits + triangle tests per ray): BonsaiS is among "
+                       f"the two lowest of our builders on **{top2} of {len(rank)}** scenes ({', '.join(rank)}) and "
+                       f"below both Bonsai and SweepSAH on **{wins} of {len(vs)}** ({', '.join(vs)}).")
+    return out
+
+
 def main(argv=None):
-    path = Path((argv or sys.argv[1:])[0])
-    data = json.loads(path.read_text())
+    ap = argparse.ArgumentParser()
+    ap.add_argument("bench_json")
+    ap.add_argument("--work", help="JSON written by benchmarks/bench_work.py --json")
+    ap.add_argument("--notes", help="a Markdown file inserted after the summary")
+    a = ap.parse_args(argv)
+    data = json.loads(Path(a.bench_json).read_text())
     m = data["machine"]
     print("# Benchmarks\n")
     print("Every builder of bonsai-bvh and the peers a Python user would pick instead, on the scenes in "
@@ -150,15 +180,44 @@ def main(argv=None):
           "`benchmarks/make_benchmarks_md.py` from the JSON of that run.\n")
     print(f"- Machine: {m['cpu']}, {m['cores']} cores, {m.get('memory_bytes', 0) / 2**30:.0f} GiB; Python {m['python']}, "
           f"numpy {m['numpy']}, numba {m['numba']}; {m['platform']}.")
-    print(f"- Command: `{' '.join(Path(a).name if i == 0 else a for i, a in enumerate(data['argv']))}`")
+    print(f"- Command of this run: `bonsai-bvh {' '.join(data['argv'][1:])}`. To reproduce the whole page: "
+          "`bonsai-bvh bench ../shared/scenes --out bench-out`, `python benchmarks/bench_work.py --json work.json`, "
+          "then `python benchmarks/make_benchmarks_md.py bench-out/bench.json --work work.json --notes "
+          "benchmarks/notes.md > BENCHMARKS.md`. This run's JSON files are in `benchmarks/results/` (`bench.json`, "
+          "`work.json`), its plots in `benchmarks/plots/`.")
+    descr = {}
+    for sc in data["scenes"]:
+        for p in sc["peers"]:
+            descr.setdefault(p["peer"], p.get("description", p["peer"]))
+    print("- Peers: " + "; ".join(f"`{k}`: {v}" for k, v in descr.items()) + ".")
     print(f"- Settings: {json.dumps(data['settings'])}; threads {data['threads']}.")
     print("- Columns: build time (median of the builds after a warm-up; peers: their build proper), SAH (C_t = C_i = 1), "
           "references per triangle, peak resident memory of one build above the process before it (child process), "
           "then Mrays/s for primary rays (closest / any hit), AO rays (any hit, bounded) and diffuse bounce rays "
           "(closest hit); mismatch: the worst fraction of rays, over the ray sets, whose hit differs from the "
           "reference tracer's (the first row) by a hit/miss or by a distance over 1e-4 of the scene diagonal.\n")
+    print(f"## Summary\n\nGeometric means over the {len(data['scenes'])} scenes, each builder and peer against Embree 4 at "
+          f"medium quality through embreex measured in the same run, at {max(data['threads'])} threads (our builders on "
+          "Numba threads, embreex's build on its own TBB threads and its tracing on Python threads). A ratio below 1 "
+          "is a shorter build, above 1 more rays per second.\n")
+    print(summary_markdown(data))
+    print()
+    if a.notes:
+        print(Path(a.notes).read_text().rstrip() + "\n")
+    if a.work:
+        rows = json.loads(Path(a.work).read_text())
+        methods = list(rows[0]["methods"])
+        print("## Trace work per ray\n")
+        print("Node visits plus triangle tests per ray (the traversal's statistics mode, deterministic, so it "
+              "compares the trees where timings on a shared machine are noisy), relative to `sweep`: primary / AO "
+              "(any hit) / diffuse rays, 256x256 camera. Reproduce with `python benchmarks/bench_work.py --json "
+              "work.json --markdown`.\n")
+        print(work_markdown(rows, methods))
+        print()
     print("## The paper's claims against these numbers\n")
     print("\n".join(claims(data)))
+    if a.work:
+        print("\n".join(work_claims(json.loads(Path(a.work).read_text()))))
     print("\n## Tables\n")
     for sc in data["scenes"]:
         print(markdown(sc))

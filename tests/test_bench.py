@@ -72,3 +72,28 @@ def test_bench_command(scene_file, tmp_path, capsys):
     pytest.importorskip("matplotlib")
     assert (out / "mixed_build_vs_trace.png").exists()
     assert main(["bench", str(tmp_path / "none.obj"), "--no-memory"]) == 2
+
+
+def _row(name, build, rate, peer=False):
+    traces = {s: {"closest_rays_per_s": rate, "any_rays_per_s": rate} for s in ("primary", "ao", "diffuse")}
+    r = {"threads": 2, "build_seconds": build, "traces": traces}
+    r["peer" if peer else "method"] = name
+    return r
+
+
+def test_summary_is_geometric_mean_against_embree():
+    # two scenes: the builder takes 2x and 8x Embree's build (geomean 4), traces at 0.5x and 0.5x
+    scenes = [{"triangles": 10, "peers": [_row("embree", 1.0, 4e6, True)], "methods": [_row("binned", 2.0, 2e6)]},
+              {"triangles": 300_000, "peers": [_row("embree", 0.5, 8e6, True)],
+               "methods": [_row("binned", 4.0, 4e6)]}]
+    md = report.summary_markdown({"threads": [1, 2], "methods": ["binned"], "scenes": scenes})
+    row = [ln for ln in md.splitlines() if "binned" in ln][0]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1:] == ["4.00", "8.00", "0.50", "0.50", "0.50"]
+
+
+def test_work_table_relative_to_sweep():
+    rows = [{"scene": "a.ply", "methods": {"sweep": {"work": [2.0, 4.0, 8.0]}, "bonsais": {"work": [1.0, 4.0, 16.0]}}}]
+    md = report.work_markdown(rows, ["sweep", "bonsais"])
+    assert "| a | 1.00 / 1.00 / 1.00 | 0.50 / 1.00 / 2.00 |" in md
+    assert "**0.500 / 1.000 / 2.000**" in md

@@ -67,3 +67,65 @@ def markdown(sc: dict) -> str:
         out.append("")
         out += [f"Peer `{n}` skipped: {w}" for n, w in skipped.items()]
     return "\n".join(out)
+
+
+def _geomean(xs) -> float:
+    import math
+
+    return math.exp(sum(math.log(x) for x in xs) / len(xs)) if xs else float("nan")
+
+
+SUMMARY_COLUMNS = (("primary", "closest"), ("diffuse", "closest"), ("ao", "any"))
+
+
+def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) -> str:
+    """Geometric means over the scenes of a run, each method and peer against ``reference`` measured in
+    the same run at the largest thread count: build time ratio (all scenes and scenes over ``big``
+    triangles) and ray-throughput ratios for :data:`SUMMARY_COLUMNS`."""
+    t = max(data["threads"])
+    acc: dict[str, dict[str, list]] = {}
+    for sc in data["scenes"]:
+        rows = {name: r for name, th, r, _ in _rows(sc) if th == t}
+        ref = rows.get(reference)
+        if ref is None:
+            continue
+        for name, r in rows.items():
+            if name == reference:
+                continue
+            a = acc.setdefault(name, {"build": [], "big": [], **{f"{s}/{k}": [] for s, k in SUMMARY_COLUMNS}})
+            ratio = r["build_seconds"] / ref["build_seconds"]
+            a["build"].append(ratio)
+            if sc["triangles"] > big:
+                a["big"].append(ratio)
+            for s, k in SUMMARY_COLUMNS:
+                a[f"{s}/{k}"].append(_rate(r, s, k) / _rate(ref, s, k))
+    head = ["builder", f"build / {reference}", f"build / {reference} (> {big // 1000}K triangles)"] + [
+        f"{s} {k} rays/s / {reference}" for s, k in SUMMARY_COLUMNS]
+    out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    names = [m for m in data.get("methods", []) if m in acc] + [p for p in acc if p not in data.get("methods", [])]
+    for name in names:
+        a = acc[name]
+        cells = [name if name not in data.get("methods", []) else f"**{name}**"]
+        cells += [f"{_geomean(a[c]):.2f}" for c in ("build", "big")]
+        cells += [f"{_geomean(a[f'{s}/{k}']):.2f}" for s, k in SUMMARY_COLUMNS]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def work_markdown(rows: list, methods, base: str = "sweep") -> str:
+    """A Markdown table of trace work per ray (node visits + triangle tests, from
+    ``benchmarks/bench_work.py``) relative to ``base``: primary / AO / diffuse per scene, and the
+    geometric mean."""
+    lines = ["| scene | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    ratios: dict[str, list] = {m: [] for m in methods}
+    for r in rows:
+        b = r["methods"][base]["work"]
+        cells = []
+        for m in methods:
+            x = [v / w for v, w in zip(r["methods"][m]["work"], b)]
+            ratios[m].append(x)
+            cells.append(" / ".join(f"{v:.2f}" for v in x))
+        lines.append(f"| {r['scene'].split('.')[0]} | " + " | ".join(cells) + " |")
+    geo = [" / ".join(f"{_geomean([x[i] for x in ratios[m]]):.3f}" for i in range(3)) for m in methods]
+    lines.append("| **geometric mean** | " + " | ".join(f"**{g}**" for g in geo) + " |")
+    return "\n".join(lines)
