@@ -2,7 +2,7 @@
 for primary, AO (any hit) and diffuse rays. Deterministic, so it compares tree quality where the
 timings of a shared machine are too noisy to.
 
-    python benchmarks/bench_work.py [SCENE ...] [--size 256] [--json out.json] [--markdown]
+    python benchmarks/bench_work.py [SCENE ...] [--size 256] [--view auto|inside|outside] [--json out.json] [--markdown]
 """
 
 from __future__ import annotations
@@ -34,14 +34,16 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--json")
     ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--view", choices=("auto", "inside", "outside"), default="auto",
+                    help="camera as in `bonsai-bvh bench --view` (default auto: inside a room when there is one)")
     a = ap.parse_args(argv)
     paths = a.scenes or sorted(str(p) for p in SCENES.iterdir() if p.suffix in (".gz", ".json"))
     methods = bonsai_bvh.methods()
     rows = []
     for p in paths:
         mesh = bonsai_bvh.load_mesh(p)
-        rays = make_rays(mesh, a.size, 0.1)
-        res = {"scene": Path(p).name, "triangles": mesh.n_triangles, "methods": {}}
+        rays = make_rays(mesh, a.size, 0.1, view=a.view)
+        res = {"scene": Path(p).name, "triangles": mesh.n_triangles, "view": rays["view"]["kind"], "methods": {}}
         for m in methods:
             bvh = bonsai_bvh.build(mesh, method=m)
             res["methods"][m] = {"sah": bvh.sah(), "work": work(bvh, rays),

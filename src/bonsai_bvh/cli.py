@@ -241,7 +241,8 @@ def cmd_bench(args) -> int:
     paths = _scene_paths(args.scenes)
     prepare_kernels(chosen)
     res = suite.run(paths, chosen, peers, threads, out_dir=args.out, repeats=args.repeats,
-                    trace_repeats=args.trace_repeats, size=args.size[0], memory=not args.no_memory)
+                    trace_repeats=args.trace_repeats, size=args.size[0], memory=not args.no_memory,
+                    view=args.view)
     for sc in res["scenes"]:
         print()
         print(table(sc))
@@ -305,6 +306,9 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--trace-repeats", type=int, default=3, help="timed traces per ray set (median)")
     sp.add_argument("--size", type=_size, default=(1024, 1024), help="primary rays: size x size (default 1024)")
     sp.add_argument("--no-memory", action="store_true", help="skip the peak-memory child processes")
+    sp.add_argument("--view", choices=("auto", "inside", "outside"), default="auto",
+                    help="camera: inside the scene when it is a room (auto, default), always outside framing "
+                         "the scene, or inside (error when the scene has no room)")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("methods", help="list the builders and their options")

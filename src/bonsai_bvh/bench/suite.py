@@ -4,7 +4,8 @@ scenes and the same rays, in one run (DESIGN.md section 5).
 Per scene:
 
 * **Rays**, made once and shared by everyone: primary rays of a ``size`` x ``size`` pinhole camera
-  framing the scene; from their hits, ambient-occlusion rays (cosine-distributed, length
+  (``view="auto"``: inside the scene when it is a room, found by ``bench/views.py``, else framing
+  the scene from outside; ``"outside"`` always frames it, ``"inside"`` requires a room); from their hits, ambient-occlusion rays (cosine-distributed, length
   ``ao_radius`` x the scene diagonal) and diffuse bounce rays (cosine-distributed, unbounded). Each
   set is traced for the closest hit and for any hit (occlusion).
 * **Per method and thread count**: a warm-up build (JIT excluded), then the median of ``repeats``
@@ -60,14 +61,33 @@ def machine() -> dict:
             "platform": platform.platform(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
-def make_rays(mesh, size: int, ao_radius: float, seed: int = 7) -> dict:
-    """The shared ray sets: ``{name: (origins, directions, t_max)}``."""
-    from ..api import build
+VIEWS = ("auto", "inside", "outside")
 
+
+def make_rays(mesh, size: int, ao_radius: float, seed: int = 7, view: str = "auto") -> dict:
+    """The shared ray sets: ``{name: (origins, directions, t_max)}``, the scene diagonal ``"diag"``
+    and the camera ``"view"`` (a dict: ``kind`` "inside" or "outside", ``eye``, ``target``, ``fov``
+    and what the search for an inside view found).
+
+    Raises ``ValueError`` for an unknown ``view``, or ``view="inside"`` on a scene with no room."""
+    from ..api import build
+    from .views import inside_view
+
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
     lo, hi = mesh.bounds()
     diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
-    o, d = frame_scene(lo, hi, size, size).rays()
     ref = build(mesh, method="binned")
+    found = inside_view(ref, lo, hi, size, size) if view != "outside" else None
+    if found is None and view == "inside":
+        raise ValueError("view='inside': no viewpoint inside a room was found in this scene")
+    if found is not None:
+        cam, info = found
+        info = {"kind": "inside", **info}
+    else:
+        cam, info = frame_scene(lo, hi, size, size), {"kind": "outside"}
+    info.update(eye=[float(x) for x in cam.eye], target=[float(x) for x in cam.target], fov=float(cam.fov))
+    o, d = cam.rays()
     hits = ref.intersect(o, d)
     rng = np.random.default_rng(seed)
     so, sd, _ = secondary_rays(mesh.vertices, mesh.faces, o, d, hits, rng, offset=1e-5 * diag)
@@ -77,7 +97,7 @@ def make_rays(mesh, size: int, ao_radius: float, seed: int = 7) -> dict:
     if len(bo) == 0:
         bo, bd = random_rays(lo, hi, len(o), rng)
     return {"primary": (o, d, np.float32(np.inf)), "ao": (so, sd, np.float32(ao_radius * diag)),
-            "diffuse": (bo, bd, np.float32(np.inf)), "diag": diag}
+            "diffuse": (bo, bd, np.float32(np.inf)), "diag": diag, "view": info}
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -155,7 +175,7 @@ def _public(d: dict) -> dict:
 
 
 def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, size=1024, ao_radius=0.1,
-                memory=True, log=print) -> dict:
+                memory=True, view="auto", log=print) -> dict:
     """Benchmark one scene (see the module docstring); returns its results as a dict."""
     from ..api import build
     from ..io import load_mesh
@@ -163,12 +183,13 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
     from .peers import PEERS
 
     mesh = demo() if path == "demo" else load_mesh(path)
-    rays = make_rays(mesh, size, ao_radius)
+    rays = make_rays(mesh, size, ao_radius, view=view)
     diag = rays["diag"]
     scene = {"scene": Path(path).name, "path": str(path), "triangles": mesh.n_triangles,
              "rays": {k: int(len(rays[k][0])) for k in RAY_SETS}, "ao_length": float(rays["ao"][2]),
+             "view": rays["view"],
              "methods": [], "peers": [], "skipped_peers": {}}
-    log(f"{scene['scene']}: {mesh.n_triangles:,} triangles; rays: "
+    log(f"{scene['scene']}: {mesh.n_triangles:,} triangles; camera {rays['view']['kind']}; rays: "
         + ", ".join(f"{k} {v:,}" for k, v in scene["rays"].items()))
     reference = None  # (name, traces) the others are compared with
     for name in peers:

@@ -1,0 +1,111 @@
+"""Where the benchmark's camera stands: inside the scene when the scene is a room, outside it otherwise.
+
+A camera framing the scene from outside (``rays.frame_scene``) sees a room's outer walls and roof,
+and the ambient-occlusion and bounce rays from those hits leave into empty space: on the interiors of
+``../shared/scenes`` only 2 to 6 % of them hit anything, so they measure rays escaping past a hull
+rather than the rays a renderer traces. The papers measure from viewpoints inside the scenes. The
+scenes do not come with cameras, so :func:`inside_view` looks for one:
+
+1. Candidate eyes on a regular grid inside the scene's box and on one inside the box of the middle
+   96 % of its vertices per axis (``grid**3`` points each, away from the faces of the boxes): a
+   small room on a huge ground plane is found by the second.
+2. From each, probe rays in ``n_probe`` fixed directions (a Fibonacci sphere) for the closest hit.
+3. A candidate is *enclosed* when at least ``enclosed`` of its probes hit, and *in a room* when at
+   least ``front`` of the hits see the front of the face (geometric normal against the ray); the
+   inside of a closed object (a bunny, a dragon) sees the backs of its faces and is rejected.
+4. Of the candidates in a room, the one whose free distance is largest at its 20th percentile
+   wins: open space all around, not a gap between two curtains that sees far along its length.
+5. It looks horizontally towards the median of the vertices (where the geometry is), or, when it
+   stands within a tenth of the scene's size of that point, along the near-horizontal probe
+   (``|d . up| <= 0.35``) whose cone of 35 degrees has the largest mean free distance.
+
+Every step is deterministic (fixed grid, fixed directions, ties by candidate order), so a scene
+always gets the same camera. When no candidate qualifies the caller frames the scene from outside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..rays import Camera, face_normals
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """``(n, 3)`` float64 unit vectors spread evenly over the sphere (deterministic)."""
+    k = np.arange(n, dtype=np.float64) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    return np.column_stack([r * np.cos(phi), z, r * np.sin(phi)])  # y (index 1) is up
+
+
+def _grid(lo, ext, grid):
+    f = (np.arange(grid, dtype=np.float64) + 0.5) / grid
+    return np.array([lo + ext * np.array([x, y, z]) for x in f for y in f for z in f])
+
+
+def inside_view(bvh, lower, upper, width: int, height: int, *, grid: int = 6, n_probe: int = 256,
+                enclosed: float = 0.97, front: float = 0.6, fov: float = 70.0, up=(0.0, 1.0, 0.0)):
+    """A camera inside the scene of ``bvh`` (see the module docstring), or ``None``.
+
+    Parameters
+    ----------
+    bvh : bonsai_bvh.BVH
+        Any tree over the scene (used for the probe rays).
+    lower, upper : (3,) array_like
+        The scene's box.
+    width, height : int
+        Image size of the returned camera.
+
+    Returns
+    -------
+    (Camera, dict) or None
+        The camera and what the search found (``enclosed``, ``front``, ``free_p20``: of the
+        chosen eye; ``candidates``, ``in_room``: counts).
+    """
+    lo = np.asarray(lower, np.float64)
+    hi = np.asarray(upper, np.float64)
+    ext = hi - lo
+    if not np.all(ext > 0):
+        return None
+    v = np.asarray(bvh.vertices, np.float64)
+    core_lo, core_hi = np.percentile(v, 2, axis=0), np.percentile(v, 98, axis=0)
+    eyes = _grid(lo, ext, grid)
+    if np.all(core_hi > core_lo):
+        eyes = np.concatenate([eyes, _grid(core_lo, core_hi - core_lo, grid)])
+    dirs = fibonacci_directions(n_probe)
+    o = np.repeat(eyes, n_probe, axis=0).astype(np.float32)
+    d = np.tile(dirs, (len(eyes), 1)).astype(np.float32)
+    hits = bvh.intersect(o, d)
+    hit = (hits.face >= 0).reshape(len(eyes), n_probe)
+    t = np.where(hit, hits.t.reshape(len(eyes), n_probe), np.nan)
+    nrm = np.zeros((len(o), 3), np.float32)
+    ok = hits.face >= 0
+    nrm[ok] = face_normals(bvh.vertices, bvh.faces, hits.face[ok])
+    facing = ((nrm * d).sum(axis=1) < 0).reshape(len(eyes), n_probe) & hit
+    frac_hit = hit.mean(axis=1)
+    frac_front = facing.sum(axis=1) / np.maximum(hit.sum(axis=1), 1)
+    good = (frac_hit >= enclosed) & (frac_front >= front)
+    if not good.any():
+        return None
+    free = np.full(len(eyes), -np.inf)
+    tt = np.where(hit, t, 0.0)
+    free[good] = np.percentile(tt[good], 20, axis=1)
+    best = int(np.argmax(free))  # first of equals: deterministic
+    eye = eyes[best]
+    up_v = np.asarray(up, np.float64)
+    to_core = np.median(v, axis=0) - eye
+    to_core -= (to_core @ up_v) * up_v
+    if np.linalg.norm(to_core) > 0.1 * np.linalg.norm(ext):
+        look = to_core / np.linalg.norm(to_core)
+    else:
+        level = np.flatnonzero(np.abs(dirs @ up_v) <= 0.35)
+        tb = np.where(hit[best], t[best], np.nanmax(t[best]))  # a miss counts as the farthest hit
+        cone = (dirs[level] @ dirs.T) >= np.cos(np.radians(35.0))
+        score = (cone * tb[None, :]).sum(axis=1) / cone.sum(axis=1)
+        look = dirs[int(level[int(np.argmax(score))])]
+    cam = Camera(tuple(eye), tuple(eye + look), tuple(up_v), fov, width, height)
+    info = {"eye": [float(x) for x in eye], "direction": [float(x) for x in look],
+            "enclosed": float(frac_hit[best]), "front": float(frac_front[best]),
+            "free_p20": float(free[best]), "candidates": int(len(eyes)), "in_room": int(good.sum())}
+    return cam, info
