@@ -3,7 +3,8 @@ command, and for each claim of the paper whether these numbers confirm it.
 
     python benchmarks/make_benchmarks_md.py bench-out/bench.json [--work work.json] [--notes notes.md] > BENCHMARKS.md
 
-``--work`` adds the table of trace work per ray written by ``benchmarks/bench_work.py --json``;
+The table of trace work per ray comes from the run itself, or with ``--work`` from the JSON of
+``benchmarks/bench_work.py --json``;
 ``--notes`` inserts a hand-written Markdown file (the discussion of the numbers) after the summary.
 """
 
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bonsai_bvh.bench.report import markdown, summary_markdown, work_markdown
+from bonsai_bvh.bench.report import markdown, summary_markdown, work_markdown, work_rows
 
 CLAIMS = "seed-slides.txt, slides 22-24 and 29"
 
@@ -181,10 +182,9 @@ def main(argv=None):
     print(f"- Machine: {m['cpu']}, {m['cores']} cores, {m.get('memory_bytes', 0) / 2**30:.0f} GiB; Python {m['python']}, "
           f"numpy {m['numpy']}, numba {m['numba']}; {m['platform']}.")
     print(f"- Command of this run: `bonsai-bvh {' '.join(data['argv'][1:])}`. To reproduce the whole page: "
-          "`bonsai-bvh bench ../shared/scenes --out bench-out`, `python benchmarks/bench_work.py --json work.json`, "
-          "then `python benchmarks/make_benchmarks_md.py bench-out/bench.json --work work.json --notes "
-          "benchmarks/notes.md > BENCHMARKS.md`. This run's JSON files are in `benchmarks/results/` (`bench.json`, "
-          "`work.json`), its plots in `benchmarks/plots/`.")
+          "`bonsai-bvh bench ../shared/scenes --out bench-out`, then `python benchmarks/make_benchmarks_md.py "
+          "bench-out/bench.json --notes benchmarks/notes.md > BENCHMARKS.md`. This run's JSON is "
+          "`benchmarks/results/bench.json`, its plots are in `benchmarks/plots/`.")
     descr = {}
     for sc in data["scenes"]:
         for p in sc["peers"]:
@@ -204,20 +204,19 @@ def main(argv=None):
     print()
     if a.notes:
         print(Path(a.notes).read_text().rstrip() + "\n")
-    if a.work:
-        rows = json.loads(Path(a.work).read_text())
-        methods = list(rows[0]["methods"])
-        print("## Trace work per ray\n")
-        print("Node visits plus triangle tests per ray (the traversal's statistics mode, deterministic, so it "
-              "compares the trees where timings on a shared machine are noisy), relative to `sweep`: primary / AO "
-              "(any hit) / diffuse rays, 256x256 camera. Reproduce with `python benchmarks/bench_work.py --json "
-              "work.json --markdown`.\n")
-        print(work_markdown(rows, methods))
-        print()
+    rows = json.loads(Path(a.work).read_text()) if a.work else work_rows(data)
+    methods = list(rows[0]["methods"])
+    print("## Trace work per ray\n")
+    print("Node visits plus triangle tests per ray (the traversal's statistics mode, deterministic, so it "
+          "compares the trees where timings on a shared machine are noisy), relative to `sweep`: primary "
+          "(closest hit) / AO (any hit) / diffuse (closest hit) rays" + (
+              f", from `{Path(a.work).name}` (`python benchmarks/bench_work.py --json work.json`)" if a.work
+              else ", on the rays of this run") + ".\n")
+    print(work_markdown(rows, methods))
+    print()
     print("## The paper's claims against these numbers\n")
     print("\n".join(claims(data)))
-    if a.work:
-        print("\n".join(work_claims(json.loads(Path(a.work).read_text()))))
+    print("\n".join(work_claims(rows)))
     print("\n## Tables\n")
     for sc in data["scenes"]:
         print(markdown(sc))

@@ -63,6 +63,27 @@ def test_render(obj_file, tmp_path, mode, capsys):
     assert img.shape == (32, 48, 3) and img.std() > 0  # not a blank image
 
 
+def test_render_view_inside(tmp_path, capsys):
+    from test_views import room
+
+    v, f = room()
+    mesh = tmp_path / "room.obj"
+    with open(mesh, "w") as fh:
+        fh.writelines(f"v {x} {y} {z}\n" for x, y, z in v)
+        fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)
+    out = tmp_path / "inside.png"
+    assert main(["render", str(mesh), "-o", str(out), "--size", "16", "--view", "inside"]) == 0
+    assert "camera inside" in capsys.readouterr().out
+    box = tmp_path / "box.obj"
+    with open(box, "w") as fh:  # a closed box seen from outside only: no room
+        fh.writelines(f"v {x} {y} {z}\n" for x, y, z in v[8:])
+        fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f[12:] - 8)
+    assert main(["render", str(box), "-o", str(out), "--size", "16", "--view", "auto"]) == 0
+    assert "camera outside" in capsys.readouterr().out
+    assert main(["render", str(box), "-o", str(out), "--size", "16", "--view", "inside"]) == 2
+    assert "no viewpoint inside a room" in capsys.readouterr().err
+
+
 def test_demo_small(tmp_path, capsys):
     assert main(["demo", "--detail", "0.05", "--size", "32", "--repeats", "1", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

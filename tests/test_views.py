@@ -1,4 +1,4 @@
-"""The benchmark's camera search (``bench/views.py``): inside a room it finds an eye inside the room
+"""The benchmark's camera search (``views.py``): inside a room it finds an eye inside the room
 that sees walls everywhere; inside a closed object, or around an open one, it finds none."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 
 import bonsai_bvh
 from bonsai_bvh.bench import suite
-from bonsai_bvh.bench.views import fibonacci_directions, inside_view
+from bonsai_bvh.views import fibonacci_directions, inside_view
 
 
 def box(lo, hi, inward: bool):

@@ -159,9 +159,18 @@ def cmd_render(args) -> int:
     progress = Progress()
     bvh = _build(mesh, args.method, _options(args.option), args.threads, progress)
     progress.close()
-    img = render(bvh, _camera_for(mesh, args.size), mode=args.mode, width=args.width)
+    cam, where = _camera_for(mesh, args.size), "outside"
+    if args.view != "outside":
+        from .views import inside_view
+
+        found = inside_view(bvh, *mesh.bounds(), args.size[0], args.size[1])
+        if found is None and args.view == "inside":
+            raise ValueError(f"--view inside: no viewpoint inside a room was found in {args.mesh}")
+        if found is not None:
+            cam, where = found[0], "inside"
+    img = render(bvh, cam, mode=args.mode, width=args.width)
     path = write_png(args.output, img)
-    print(f"wrote {path} ({args.mode}, {img.shape[1]}x{img.shape[0]}, {bvh.method})")
+    print(f"wrote {path} ({args.mode}, {img.shape[1]}x{img.shape[0]}, {bvh.method}, camera {where})")
     return 0
 
 
@@ -293,6 +302,9 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--mode", choices=("shaded", "depth", "heat"), default="shaded")
     sp.add_argument("--size", type=_size, default=(1024, 1024))
     sp.add_argument("--width", type=int, choices=(2, 4, 8), default=4, help="BVH width traced")
+    sp.add_argument("--view", choices=("outside", "auto", "inside"), default="outside",
+                    help="camera framing the scene from outside (default), inside it when it is a room (auto), "
+                         "or inside (error when there is no room)")
     sp.set_defaults(func=cmd_render)
 
     sp = sub.add_parser("bench", help="every method and peer on the same scenes and rays: times, SAH, memory, rays/s")

@@ -129,3 +129,22 @@ def work_markdown(rows: list, methods, base: str = "sweep") -> str:
     geo = [" / ".join(f"{_geomean([x[i] for x in ratios[m]]):.3f}" for i in range(3)) for m in methods]
     lines.append("| **geometric mean** | " + " | ".join(f"**{g}**" for g in geo) + " |")
     return "\n".join(lines)
+
+
+WORK_SETS = (("primary", "closest"), ("ao", "any"), ("diffuse", "closest"))
+
+
+def work_rows(data: dict) -> list:
+    """The rows :func:`work_markdown` takes, from a ``bonsai-bvh bench`` run: per scene and method,
+    node visits + triangle tests per ray for :data:`WORK_SETS` (the same for every thread count)."""
+    rows = []
+    for sc in data["scenes"]:
+        methods = {}
+        for r in sc["methods"]:
+            if r["method"] in methods:
+                continue
+            tr = r["traces"]
+            methods[r["method"]] = {"work": [tr[s][f"{k}_node_visits"] + tr[s][f"{k}_triangle_tests"]
+                                             for s, k in WORK_SETS]}
+        rows.append({"scene": sc["scene"], "methods": methods})
+    return rows

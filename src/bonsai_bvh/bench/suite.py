@@ -4,7 +4,7 @@ scenes and the same rays, in one run (DESIGN.md section 5).
 Per scene:
 
 * **Rays**, made once and shared by everyone: primary rays of a ``size`` x ``size`` pinhole camera
-  (``view="auto"``: inside the scene when it is a room, found by ``bench/views.py``, else framing
+  (``view="auto"``: inside the scene when it is a room, found by ``views.py``, else framing
   the scene from outside; ``"outside"`` always frames it, ``"inside"`` requires a room); from their hits, ambient-occlusion rays (cosine-distributed, length
   ``ao_radius`` x the scene diagonal) and diffuse bounce rays (cosine-distributed, unbounded). Each
   set is traced for the closest hit and for any hit (occlusion).
@@ -71,7 +71,7 @@ def make_rays(mesh, size: int, ao_radius: float, seed: int = 7, view: str = "aut
 
     Raises ``ValueError`` for an unknown ``view``, or ``view="inside"`` on a scene with no room."""
     from ..api import build
-    from .views import inside_view
+    from ..views import inside_view
 
     if view not in VIEWS:
         raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")

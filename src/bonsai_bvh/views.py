@@ -1,4 +1,5 @@
-"""Where the benchmark's camera stands: inside the scene when the scene is a room, outside it otherwise.
+"""Where a camera stands: inside the scene when the scene is a room, outside it otherwise (used by
+``bonsai-bvh bench`` and ``bonsai-bvh render --view``).
 
 A camera framing the scene from outside (``rays.frame_scene``) sees a room's outer walls and roof,
 and the ambient-occlusion and bounce rays from those hits leave into empty space: on the interiors of
@@ -27,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rays import Camera, face_normals
+from .rays import Camera, face_normals
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
