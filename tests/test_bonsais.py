@@ -132,3 +132,10 @@ def test_bonsais_option_checks(kw, exc):
     v, f = triangle_soup(10)
     with pytest.raises(exc):
         bonsai_bvh.build(v, f, method="bonsais", **kw)
+
+
+def test_auto_group_sizes_of_the_splitting_builders():
+    # 140,000 triangles: bonsais groups of the power of two nearest N/128 (1024), sweep_pre N/64 (2048)
+    v, f = triangle_soup(140_000, seed=3, spread=40, size=0.3)
+    assert bonsai_bvh.build(v, f, method="bonsais").build_stats["mini_tree_size"] == 1024
+    assert bonsai_bvh.build(v, f, method="sweep_pre").build_stats["mini_tree_size"] == 2048

@@ -144,7 +144,7 @@ class BonsaiOptions(BuildOptions):
     parallel, pruning, sweep SAH top tree."""
 
     mini_tree_size: int | str = option("auto", "largest group of the midpoint partition (mini tree size T); "
-                                       "'auto': the power of two nearest N/256 (bonsai) or N/64 (bonsais) "
+                                       "'auto': the power of two nearest N/256 (bonsai) or N/128 (bonsais) "
                                        "in [512, 8192]",
                                        "choice", 2, 1 << 24, choices=("auto",))
     pruning_threshold: float = option(0.95, "open mini-tree nodes whose area exceeds this fraction of the mean "
@@ -172,7 +172,8 @@ class SweepPreOptions(SweepOptions):
     """SweepPre (EG 2016): BonsaiS's split partition as a pre-splitting pass, then full sweep SAH."""
 
     mini_tree_size: int | str = option("auto", "the split partition stops at groups of this size "
-                                       "('auto': as for bonsai)", "choice", 2, 1 << 24, choices=("auto",))
+                                       "('auto': the power of two nearest N/64 in [512, 8192])", "choice", 2, 1 << 24,
+                                       choices=("auto",))
     growth: float = option(0.2, "as for bonsais", "float", 0.0, 10.0)
     max_references: float = option(2.0, "as for bonsais", "float", 1.0, 64.0)
     split_mode: str = option("per_reference", "as for bonsais", "choice", None, None,

@@ -18,11 +18,20 @@ from .common import BuildResult, PhaseTimer, References
 from .split_partition import split_partition
 
 
-def partition_for(refs: References, geometry, opts, timer: PhaseTimer):
+AUTO_REFS_PER_GROUP = 128
+"""``mini_tree_size="auto"`` of bonsais: the power of two nearest N/128 in [512, 8192]. Measured on
+the 14 scenes with the benchmark's cameras inside (geometric means of the work per primary / AO /
+diffuse ray against the sweep's): N/32 0.980 / 0.938 / 0.896 with 5.6 % extra references, N/64
+0.968 / 0.935 / 0.895 with 7.2 %, N/128 0.916 / 0.920 / 0.882 with 9.3 %, N/256 0.916 / 0.926 /
+0.883 with 11.1 %; build times within noise of each other up to N/128, N/256 9 % slower."""
+
+
+def partition_for(refs: References, geometry, opts, timer: PhaseTimer, refs_per_group: int = AUTO_REFS_PER_GROUP):
     """Run the split partition with the options of ``bonsais`` or ``sweep_pre``; returns the
-    :class:`~bonsai_bvh.builders.split_partition.Partition` and the ``T`` used."""
+    :class:`~bonsai_bvh.builders.split_partition.Partition` and the ``T`` used (for "auto", the
+    power of two nearest N / ``refs_per_group`` in [512, 8192])."""
     n = refs.face.shape[0]
-    t = auto_mini_tree_size(n, 64) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
+    t = auto_mini_tree_size(n, refs_per_group) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
     with timer.phase("split partition"):
         part = split_partition(refs, geometry, t, float(opts.growth), float(opts.max_references),
                                opts.split_mode == "per_reference")

@@ -14,6 +14,10 @@ from .bonsais import partition_for
 from .common import BuildResult, PhaseTimer, References
 from .sweep import sweep_build
 
+AUTO_REFS_PER_GROUP = 64
+"""``mini_tree_size="auto"`` of sweep_pre: the power of two nearest N/64 in [512, 8192] (the groups
+only decide where the pre-splitting pass stops; not re-measured when bonsais moved to N/128)."""
+
 
 @kernel
 def gather_groups(lower, upper, face, groups, total):
@@ -36,7 +40,7 @@ def gather_groups(lower, upper, face, groups, total):
                   "sweep SAH (the paper's SweepPre)", reference="Ganestam & Doggett, Eurographics 2016", splits=True)
 def build_sweep_pre(refs: References, geometry, opts: SweepPreOptions, progress) -> BuildResult:
     timer = PhaseTimer(progress)
-    part, t = partition_for(refs, geometry, opts, timer)
+    part, t = partition_for(refs, geometry, opts, timer, AUTO_REFS_PER_GROUP)
     with timer.phase("gather"):
         split_refs = References(*gather_groups(part.lower, part.upper, part.face, part.groups,
                                                int(part.stats["references_after_partition"])))
