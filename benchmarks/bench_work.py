@@ -12,18 +12,19 @@ import json
 from pathlib import Path
 
 import bonsai_bvh
-from bonsai_bvh.bench.report import work_markdown
+from bonsai_bvh.bench.report import WORK_SETS, work_markdown
 from bonsai_bvh.bench.suite import make_rays
+from bonsai_bvh.views import VIEWS
 
 SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
-SETS = (("primary", False), ("ao", True), ("diffuse", False))
 
 
 def work(bvh, rays):
+    """Node visits + triangle tests per ray for each of ``report.WORK_SETS`` (as the bench records)."""
     out = []
-    for name, any_hit in SETS:
+    for name, kind in WORK_SETS:
         o, d, tmax = rays[name]
-        st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=any_hit)
+        st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=kind == "any")
         out.append(st["mean_node_visits"] + st["mean_triangle_tests"])
     return out
 
@@ -34,7 +35,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--json")
     ap.add_argument("--markdown", action="store_true")
-    ap.add_argument("--view", choices=("auto", "inside", "outside"), default="auto",
+    ap.add_argument("--view", choices=VIEWS, default="auto",
                     help="camera as in `bonsai-bvh bench --view` (default auto: inside a room when there is one)")
     a = ap.parse_args(argv)
     paths = a.scenes or sorted(str(p) for p in SCENES.iterdir() if p.suffix in (".gz", ".json"))

@@ -153,24 +153,17 @@ def _size(text: str):
 def cmd_render(args) -> int:
     from .progress import Progress, prepare_kernels
     from .render import render, write_png
+    from .views import choose_camera
 
     mesh = _load(args.mesh)
     prepare_kernels([args.method])
     progress = Progress()
     bvh = _build(mesh, args.method, _options(args.option), args.threads, progress)
     progress.close()
-    cam, where = _camera_for(mesh, args.size), "outside"
-    if args.view != "outside":
-        from .views import inside_view
-
-        found = inside_view(bvh, *mesh.bounds(), args.size[0], args.size[1])
-        if found is None and args.view == "inside":
-            raise ValueError(f"--view inside: no viewpoint inside a room was found in {args.mesh}")
-        if found is not None:
-            cam, where = found[0], "inside"
+    cam, info = choose_camera(bvh, *mesh.bounds(), args.size[0], args.size[1], args.view)
     img = render(bvh, cam, mode=args.mode, width=args.width)
     path = write_png(args.output, img)
-    print(f"wrote {path} ({args.mode}, {img.shape[1]}x{img.shape[0]}, {bvh.method}, camera {where})")
+    print(f"wrote {path} ({args.mode}, {img.shape[1]}x{img.shape[0]}, {bvh.method}, camera {info['kind']})")
     return 0
 
 
@@ -262,6 +255,7 @@ def cmd_bench(args) -> int:
 
 def make_parser() -> argparse.ArgumentParser:
     from . import __version__
+    from .views import VIEWS
 
     p = argparse.ArgumentParser(prog="bonsai-bvh", description="Build BVHs over triangle meshes and trace rays "
                                 "through them (Bonsai, BonsaiS, SBVH, sweep and binned SAH).")
@@ -302,7 +296,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--mode", choices=("shaded", "depth", "heat"), default="shaded")
     sp.add_argument("--size", type=_size, default=(1024, 1024))
     sp.add_argument("--width", type=int, choices=(2, 4, 8), default=4, help="BVH width traced")
-    sp.add_argument("--view", choices=("outside", "auto", "inside"), default="outside",
+    sp.add_argument("--view", choices=VIEWS, default="outside",
                     help="camera framing the scene from outside (default), inside it when it is a room (auto), "
                          "or inside (error when there is no room)")
     sp.set_defaults(func=cmd_render)
@@ -318,7 +312,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--trace-repeats", type=int, default=3, help="timed traces per ray set (median)")
     sp.add_argument("--size", type=_size, default=(1024, 1024), help="primary rays: size x size (default 1024)")
     sp.add_argument("--no-memory", action="store_true", help="skip the peak-memory child processes")
-    sp.add_argument("--view", choices=("auto", "inside", "outside"), default="auto",
+    sp.add_argument("--view", choices=VIEWS, default="auto",
                     help="camera: inside the scene when it is a room (auto, default), always outside framing "
                          "the scene, or inside (error when the scene has no room)")
     sp.set_defaults(func=cmd_bench)

@@ -28,7 +28,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rays import Camera, face_normals
+from .rays import Camera, face_normals, frame_scene
+
+VIEWS = ("auto", "inside", "outside")
+"""Where :func:`choose_camera` puts the eye: inside a room when there is one, else outside (auto);
+inside (an error when there is no room); outside, framing the scene."""
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
@@ -109,4 +113,22 @@ def inside_view(bvh, lower, upper, width: int, height: int, *, grid: int = 6, n_
     info = {"eye": [float(x) for x in eye], "direction": [float(x) for x in look],
             "enclosed": float(frac_hit[best]), "front": float(frac_front[best]),
             "free_p20": float(free[best]), "candidates": int(len(eyes)), "in_room": int(good.sum())}
+    return cam, info
+
+
+def choose_camera(bvh, lower, upper, width: int, height: int, view: str = "auto"):
+    """The camera for ``view`` (one of :data:`VIEWS`) and a dict describing it: ``kind`` ("inside" or
+    "outside"), ``eye``, ``target``, ``fov``, and for an inside view what :func:`inside_view` found.
+
+    Raises ``ValueError`` for an unknown ``view``, or for ``"inside"`` when the scene has no room."""
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
+    found = inside_view(bvh, lower, upper, width, height) if view != "outside" else None
+    if found is None and view == "inside":
+        raise ValueError("view='inside': no viewpoint inside a room was found in this scene")
+    if found is not None:
+        cam, info = found[0], {"kind": "inside", **found[1]}
+    else:
+        cam, info = frame_scene(lower, upper, width, height), {"kind": "outside"}
+    info.update(eye=[float(x) for x in cam.eye], target=[float(x) for x in cam.target], fov=float(cam.fov))
     return cam, info

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 RAY_COLUMNS = (("primary", "closest"), ("primary", "any"), ("ao", "any"), ("diffuse", "closest"))
 
 
@@ -70,8 +72,6 @@ def markdown(sc: dict) -> str:
 
 
 def _geomean(xs) -> float:
-    import math
-
     return math.exp(sum(math.log(x) for x in xs) / len(xs)) if xs else float("nan")
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..rays import frame_scene, random_rays, secondary_rays
+from ..rays import random_rays, secondary_rays
 
 RAY_SETS = ("primary", "ao", "diffuse")
 
@@ -61,32 +61,18 @@ def machine() -> dict:
             "platform": platform.platform(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
-VIEWS = ("auto", "inside", "outside")
-
-
 def make_rays(mesh, size: int, ao_radius: float, seed: int = 7, view: str = "auto") -> dict:
     """The shared ray sets: ``{name: (origins, directions, t_max)}``, the scene diagonal ``"diag"``
-    and the camera ``"view"`` (a dict: ``kind`` "inside" or "outside", ``eye``, ``target``, ``fov``
-    and what the search for an inside view found).
+    and the camera ``"view"`` (``views.choose_camera``'s description of it).
 
     Raises ``ValueError`` for an unknown ``view``, or ``view="inside"`` on a scene with no room."""
     from ..api import build
-    from ..views import inside_view
+    from ..views import choose_camera
 
-    if view not in VIEWS:
-        raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
     lo, hi = mesh.bounds()
     diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
     ref = build(mesh, method="binned")
-    found = inside_view(ref, lo, hi, size, size) if view != "outside" else None
-    if found is None and view == "inside":
-        raise ValueError("view='inside': no viewpoint inside a room was found in this scene")
-    if found is not None:
-        cam, info = found
-        info = {"kind": "inside", **info}
-    else:
-        cam, info = frame_scene(lo, hi, size, size), {"kind": "outside"}
-    info.update(eye=[float(x) for x in cam.eye], target=[float(x) for x in cam.target], fov=float(cam.fov))
+    cam, info = choose_camera(ref, lo, hi, size, size, view)
     o, d = cam.rays()
     hits = ref.intersect(o, d)
     rng = np.random.default_rng(seed)

@@ -33,7 +33,7 @@ from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from ..kernels.rows import add_centroid, centroid_bounds, rows_box, swap_rows
+from ..kernels.rows import add_centroid, centroid_bounds, grow_box, rows_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
 
 INF32 = np.float32(np.inf)
@@ -103,13 +103,7 @@ def accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
                 continue
             j = bin_of(c, m, s, nb)
             bins_n[a, j] += 1
-            bb = bins[a, j]
-            bb[0] = min(bb[0], lx)
-            bb[1] = min(bb[1], ly)
-            bb[2] = min(bb[2], lz)
-            bb[3] = max(bb[3], ux)
-            bb[4] = max(bb[4], uy)
-            bb[5] = max(bb[5], uz)
+            grow_box(bins[a, j], lx, ly, lz, ux, uy, uz)
 
 
 @kernel
@@ -164,11 +158,8 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
                 child[sd, c] = INF32
                 child[sd, 3 + c] = -INF32
         for j in range(nb):
-            sd = 0 if j < best_bin else 1
             bb = bins[best_axis, j]
-            for c in range(3):
-                child[sd, c] = min(child[sd, c], bb[c])
-                child[sd, 3 + c] = max(child[sd, 3 + c], bb[3 + c])
+            grow_box(child[0 if j < best_bin else 1], bb[0], bb[1], bb[2], bb[3], bb[4], bb[5])
     return best_axis, best_bin, np.float64(best)
 
 

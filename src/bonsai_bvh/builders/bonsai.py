@@ -50,7 +50,8 @@ def auto_mini_tree_size(n: int, refs_per_group: int = 256) -> int:
     visits + triangle tests, which do not depend on timing noise) against the full sweep's, over
     primary, AO and diffuse rays: Bonsai needs 1.011x the sweep's work with ``n / 256`` (1024 on
     Crytek Sponza), 1.029x with ``n / 64``, and any fixed T from 512 to 8192 does no better than
-    1.011x (T = 1024); BonsaiS is insensitive (0.954x to 0.971x) and uses ``n / 64``.
+    1.011x (T = 1024). BonsaiS passes its own ``refs_per_group`` (``bonsais.AUTO_REFS_PER_GROUP``)
+    and SweepPre its own.
     """
     t = 1 << max(0, int(round(np.log2(max(n, 1) / float(refs_per_group)))))
     return int(min(8192, max(512, t)))

@@ -18,7 +18,7 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
    grows the two sides' disjoint boxes ``A(D u part) N_D + A(D u part)`` less than keeping it
    whole on its centroid's side? The mixed assignment is then compared with the plain partition.
    Measured on the 14 scenes of ``../shared/scenes`` (geometric means) with the benchmark's
-   cameras inside the rooms: per reference gives SAH 34.71 against 34.88, 7.2 % extra references
+   cameras inside the rooms and groups of N/64: per reference gives SAH 34.71 against 34.88, 7.2 % extra references
    against 8.4 %, and 0.968 / 0.935 / 0.895 against 0.977 / 0.936 / 0.894 of the full sweep's trace
    work per ray (node visits + triangle tests; primary / AO / diffuse rays); with cameras outside
    (13 scenes) SAH 33.12 against 33.32 and 0.933 against 0.954 of the work. The partition is 17 %
