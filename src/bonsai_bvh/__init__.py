@@ -10,13 +10,13 @@ Doggett, Eurographics 2016), with the splitting baselines the paper compares aga
 >>> hits = bvh.intersect(origins, directions)          # hits.t, hits.face, hits.u, hits.v
 """
 
+from ._version import __version__
 from ._runtime import clear_cache
 from .api import build, method_options, methods
 from .bvh import BVH
 from .mesh import Mesh
 from .traversal import Hits
 
-__version__ = "0.1.0"
 
 __all__ = ["build", "methods", "method_options", "BVH", "Hits", "Mesh", "load_mesh", "scenes", "clear_cache",
            "__version__"]

@@ -2,15 +2,14 @@
 
 ``thread_limit(n)`` sets Numba's thread count for the calls inside it and restores the previous
 value in ``finally`` (Numba's setting is per calling thread). ``clear_cache()`` removes the
-compiled kernels cached next to the package sources, as stumpy ships ``cache.clear()``:
-Numba does not notice when a kernel's callees in other files change.
+compiled kernels of this package wherever Numba cached them, as stumpy ships ``cache.clear()``
+(stale kernels are recompiled anyway: ``kernels/cache.py`` keys each on every module it depends
+on; this frees the disk space and forces a clean compile).
 """
 
 from __future__ import annotations
 
-import shutil
 from contextlib import contextmanager
-from pathlib import Path
 
 import numba
 
@@ -35,15 +34,13 @@ def thread_limit(n_threads: int | None):
 
 
 def clear_cache() -> int:
-    """Delete Numba's cache files of this package; returns how many files were removed."""
-    root = Path(__file__).resolve().parent
+    """Delete Numba's cache files of this package (``.nbi`` / ``.nbc``, wherever Numba put them);
+    returns how many files were removed."""
+    from .kernels.cache import cache_dirs
+
     removed = 0
-    for d in root.rglob("__pycache__"):
+    for d in cache_dirs():
         for f in list(d.glob("*.nbi")) + list(d.glob("*.nbc")):
             f.unlink(missing_ok=True)
             removed += 1
-    cache_dir = numba.config.CACHE_DIR
-    if cache_dir:
-        for d in Path(cache_dir).glob("**/bonsai_bvh*"):
-            shutil.rmtree(d, ignore_errors=True)
     return removed
