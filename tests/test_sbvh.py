@@ -219,3 +219,43 @@ def test_thread_count_does_not_change_the_tree():
     assert a.stats()["builder"] == b.stats()["builder"]
     assert a.check() == []
     _hits_exact(a, v, f, n_rays=100)
+
+
+_HUGE_SCRIPT = r"""
+import numpy as np, bonsai_bvh
+cases = []
+for s in (4e19, 1e21, 1e30, 3e37):
+    tri = np.array([[0, 0, 0], [s, s, 0], [0, s, s]], np.float64)
+    cases.append(np.concatenate([tri + [i * s, 0, 0] for i in range(32)]))  # issue 10's reproducer
+rng = np.random.default_rng(0)
+for k in range(12):  # random triangles at scales 2e19 .. 3e38 (float32 half areas overflow)
+    s = 10.0 ** rng.uniform(19.3, 38.4)
+    cases.append(rng.standard_normal((3 * 40, 3)) * min(s, 3e38 / 4))
+inf_case = rng.standard_normal((3 * 40, 3))
+inf_case[5, 0] = np.inf  # an infinite vertex, only with check_finite=False
+cases.append(inf_case)
+for v in cases:
+    v = np.clip(v, -3.4e38, 3.4e38).astype(np.float32) if np.isfinite(v).all() else v.astype(np.float32)
+    f = np.arange(len(v), dtype=np.int32).reshape(-1, 3)
+    for m, kw in (("sbvh", {}), ("sbvh", {"alpha": 0.0, "max_references": 4.0}), ("bonsais", {}),
+                  ("sweep_pre", {}), ("bonsai", {})):
+        bvh = bonsai_bvh.build(v, f, method=m, check_finite=False, mini_tree_size=4, **kw) if m != "sbvh" else \
+            bonsai_bvh.build(v, f, method=m, check_finite=False, **kw)
+        assert bvh.n_references <= 4 * len(f), (m, bvh.n_references)
+        if np.isfinite(v).all():
+            assert bvh.check() == [], (m, bvh.check())
+print("ok", len(cases))
+"""
+
+
+def test_huge_and_infinite_coordinates_do_not_corrupt_memory():
+    """Issue 10, finding 1: box half areas that overflow float32 (extents from about 2e19) made the
+    SBVH's share of free rows ``int(NaN)``, a huge negative capacity, and it wrote out of bounds
+    (segfaults, corrupt trees). Run in a child process, so that a crash fails this test and not
+    the test run."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _HUGE_SCRIPT], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"exit {r.returncode}: {r.stderr[-2000:]}"
+    assert r.stdout.strip().startswith("ok")

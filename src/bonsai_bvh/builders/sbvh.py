@@ -112,8 +112,17 @@ def new_spatial_scratch(sb):
 @kernel
 def bin_index(x, org, inv, last):
     """Spatial bin of coordinate ``x``: ``floor((x - org) * inv)`` clamped to ``[0, last]``. The
-    sweep and the partition both place references by this formula, so their counts agree."""
-    return min(max(int((x - org) * inv), 0), last)
+    sweep and the partition both place references by this formula, so their counts agree.
+
+    The clamp is done on the float before the cast: converting NaN or a float beyond the int64
+    range is undefined in LLVM (``fptosi`` gives poison), and huge or non-finite coordinates
+    (``check_finite=False``, extents near float32's limit) produce both. NaN goes to bin 0."""
+    v = (x - org) * inv
+    if not v > 0:  # also NaN
+        return 0
+    if v >= last:
+        return last
+    return int(v)
 
 
 @kernel
@@ -242,7 +251,7 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
         ext = node_hi[a] - node_lo[a]
         w = ext / np.float32(sb)
         inv = np.float32(1) / w
-        ok = ext > 0 and inv < INF32
+        ok = ext > 0 and ext < INF32 and inv < INF32  # (NaN fails ext > 0)
         axes[a, 2] = np.float32(1) if ok else np.float32(0)
         if not ok:
             continue
@@ -649,8 +658,12 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
     if not object_split:
         wl = rows_area(lower, upper, b, m)
         wr = rows_area(lower, upper, m, q)
-    if wl + wr > 0:
-        fl = min(free, int(free * (wl / (wl + wr))))
+    # (the area sums are float32 and overflow to inf from extents of about 2e19; inf / inf is NaN,
+    # and int(NaN) is undefined: it gave a huge negative capacity and writes out of bounds, so the
+    # share is used only when it is a number in [0, 1], else the counts decide)
+    share = wl / (wl + wr) if wl + wr > 0 else -1.0
+    if share >= 0.0 and share <= 1.0:
+        fl = min(free, max(0, int(free * share)))
     else:
         fl = free * nl // used
     cl = nl + fl
