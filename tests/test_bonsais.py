@@ -87,9 +87,12 @@ def test_memory_grows_when_splits_do_not_fit(method):
     v, f = mixed_mesh(seed=6)
     bvh = bonsai_bvh.build(v, f, method=method, growth=0.0, mini_tree_size=8)
     st = bvh.build_stats
-    assert st["growths"] >= 1 and bvh.n_references > len(f)
-    assert st["reference_capacity"] >= bvh.n_references
-    assert st["peak_reference_bytes"] >= st["reference_capacity"] * 28
+    assert st["growths"] >= 1 and st["grown_rows"] > 0 and bvh.n_references > len(f)
+    assert st["reference_capacity"] == len(f)  # growth 0: no room at first
+    assert st["reference_capacity"] + st["grown_rows"] >= bvh.n_references
+    # the caller's references, the first segment and every grown one (references and flags)
+    assert st["partition_allocated_bytes"] >= len(f) * 28 + (st["reference_capacity"] + st["grown_rows"]) * 29
+    assert st["partition_peak_bytes"] >= (len(f) + st["reference_capacity"]) * 28
     o, d = rays_at(v, 150, seed=8)
     rt, rf, _, _ = brute_force_closest(v, f, o, d)
     hits = bvh.intersect(o, d)
@@ -139,3 +142,36 @@ def test_auto_group_sizes_of_the_splitting_builders():
     v, f = triangle_soup(140_000, seed=3, spread=40, size=0.3)
     assert bonsai_bvh.build(v, f, method="bonsais").build_stats["mini_tree_size"] == 1024
     assert bonsai_bvh.build(v, f, method="sweep_pre").build_stats["mini_tree_size"] == 2048
+
+
+@pytest.mark.parametrize("growth, t", [(0.2, 16), (0.0, 8), (0.05, 32)])
+def test_partition_memory_report_matches_what_was_allocated(growth, t):
+    """Issue 13: growing copied the finished groups a second time (dead rows, a peak of old + new
+    arrays). Now only the right sets of the groups that ran out move, into a new segment with
+    ``growth`` room, and the reported peak counts every array of the partition (the caller's
+    references, every segment's references and flags, the gathered result). Checked against what
+    Python's allocator saw (the partition allocates its large arrays from Python)."""
+    import tracemalloc
+
+    from bonsai_bvh.builders.common import References
+    from bonsai_bvh.builders.split_partition import split_partition
+    from bonsai_bvh.kernels.aabb import face_references
+
+    v, f = mixed_mesh(seed=6)
+    refs = References(*face_references(v, f))
+    split_partition(References(*(a.copy() for a in refs)), (v, f), t, growth, 2.0)  # compile
+    tracemalloc.start()
+    part = split_partition(refs, (v, f), t, growth, 2.0)
+    traced = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    st = part.stats
+    input_bytes = len(f) * 28
+    assert abs((st["partition_peak_bytes"] - input_bytes) - traced) < 0.1 * traced + 64 * 1024
+    r = st["references_after_partition"]
+    assert part.groups[:, 1].sum() == r and part.groups[0, 0] == 0
+    assert (part.groups[1:, 0] == np.cumsum(part.groups[:-1, 1])).all()  # compact: the groups tile [0, R)
+    # each reference is moved by a growth at most once per level, into room for it plus `growth`
+    assert st["grown_rows"] <= np.ceil((1 + growth) * r) * st["partition_levels"]
+    if growth > 0:
+        assert st["grown_rows"] <= 1.5 * r
+    assert sorted(set(part.face.tolist())) == list(range(len(f)))  # no face lost

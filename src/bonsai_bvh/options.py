@@ -164,7 +164,13 @@ class BonsaiSOptions(BonsaiOptions):
                                    "no more triangles are split", "float", 1.0, 64.0)
     split_mode: str = option("per_reference", "'per_reference': decide each straddler on its own (measured "
                              "best); 'all': split every straddler of a group or none (the two costs as "
-                             "written)", "choice", None, None, choices=("per_reference", "all"))
+                             "written); 'mixed': the cheapest of keep all, split all and per reference", "choice",
+                             None, None, choices=("per_reference", "all", "mixed"))
+    huge_straddler: float = option(float("inf"), "never split a straddler whose box has more than this fraction "
+                                   "of its group's box area (inf: no such rule)", "float_inf", 0.0, None,
+                                   low_open=True)
+    shrink_one_sided: bool = option(False, "per reference: a straddler whose triangle lies on one side inside "
+                                    "its box (an earlier piece) takes that piece's box", "bool")
 
 
 @dataclass(frozen=True)
@@ -177,7 +183,9 @@ class SweepPreOptions(SweepOptions):
     growth: float = option(0.2, "as for bonsais", "float", 0.0, 10.0)
     max_references: float = option(2.0, "as for bonsais", "float", 1.0, 64.0)
     split_mode: str = option("per_reference", "as for bonsais", "choice", None, None,
-                             choices=("per_reference", "all"))
+                             choices=("per_reference", "all", "mixed"))
+    huge_straddler: float = option(float("inf"), "as for bonsais", "float_inf", 0.0, None, low_open=True)
+    shrink_one_sided: bool = option(False, "as for bonsais", "bool")
 
 
 @dataclass(frozen=True)

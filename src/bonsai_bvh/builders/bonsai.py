@@ -27,12 +27,13 @@ D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf; each to
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import centroid_bounds, midpoint_plane, partition_plane
+from ..kernels.rows import REF_BYTES, centroid_bounds, midpoint_plane, partition_plane
 from ..kernels.sort import argsort_float32
 from ..layouts.binary import compact, new_pool
 from ..options import BonsaiOptions
@@ -114,30 +115,47 @@ def midpoint_groups(lower, upper, face, t_max: int) -> np.ndarray:
 
 # ---------------------------------------------------------------- phase B: mini trees
 @kernel
-def sort_group(box, orders, b, e):
-    """``orders[a, b:e]`` = the rows of group ``[b, e)`` sorted by centroid on axis ``a`` (stable)."""
+def build_group(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf, max_leaf):
+    """Sort and build the mini tree of group ``[b, e)``, its root at pool slot ``2b``, with scratch
+    of the group's own size (packed boxes, three sorted orders, the sweep's areas, flags and
+    partition buffer: 73 bytes per reference, only for the groups being built at the moment,
+    instead of arrays over the whole scene); then put the group's rows in leaf order, so that
+    leaves index rows. The same tree as over scene-wide arrays: the sweep sees the same rows in
+    the same order, and only the leaves' first rows are shifted by ``b``."""
     n = e - b
+    box = np.empty((n, 8), np.float32)
+    for i in range(n):
+        for a in range(3):
+            box[i, a] = -lower[b + i, a]
+            box[i, 4 + a] = upper[b + i, a]
+        box[i, 3] = 0
+        box[i, 7] = 0
+    orders = np.empty((3, n), np.int32)
     keys = np.empty(n, np.float32)
-    local = np.empty(n, np.int32)
     sk = np.empty(2 * n, np.uint32)
     so = np.empty(n, np.int32)
     for a in range(3):
         for i in range(n):
-            keys[i] = box[b + i, 4 + a] - box[b + i, a]
-        argsort_float32(keys, local, sk, so)
-        for i in range(n):
-            orders[a, b + i] = b + local[i]
+            keys[i] = box[i, 4 + a] - box[i, a]
+        argsort_float32(keys, orders[a], sk, so)
+    write_box(box, orders[0], 0, n, p_lower, p_upper, 2 * b)
+    sweep_subtree(box, orders, 2 * b, 0, n, topdown.START, p_lower, p_upper, p_first, p_count,
+                  np.empty(n, np.float32), np.empty(n, np.uint8), np.empty(n, np.int32), ct, ci, min_leaf, max_leaf)
+    for s in range(2 * b, 2 * e - 1):  # leaves index rows of the group: local -> global
+        if p_count[s] > 0:
+            p_first[s] += b
+    reorder_rows(lower, upper, face, orders[0], b, e)
 
 
 @kernel
 def reorder_rows(lower, upper, face, order, b, e):
-    """Rows ``[b, e)`` rearranged so that row ``b + k`` holds the reference ``order[b + k]``."""
+    """Rows ``[b, e)`` rearranged so that row ``b + k`` holds the group's reference ``order[k]``."""
     n = e - b
     lo = np.empty((n, 3), np.float32)
     hi = np.empty((n, 3), np.float32)
     fc = np.empty(n, np.int32)
     for k in range(n):
-        i = order[b + k]
+        i = b + order[k]
         for c in range(3):
             lo[k, c] = lower[i, c]
             hi[k, c] = upper[i, c]
@@ -149,18 +167,17 @@ def reorder_rows(lower, upper, face, order, b, e):
         face[b + k] = fc[k]
 
 
+MINI_TREE_SCRATCH_BYTES = 32 + 12 + 4 + 4 + 4 + 8 + 4 + 1 + 4 + 28
+"""Bytes per reference of ``build_group``'s scratch: packed boxes, orders, sort keys and buffers,
+the sweep's areas, flags and partition buffer, and ``reorder_rows``' copy."""
+
+
 @parallel_kernel
-def build_mini_trees(lower, upper, face, box, groups, orders, p_lower, p_upper, p_first, p_count, areas, flag,
-                     tmp, ct, ci, min_leaf, max_leaf):
-    """Sort and build the mini tree of every group ``(b, e)`` in parallel, its root at pool slot
-    ``2b``; then put the group's rows in leaf order, so that leaves index rows."""
+def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf, max_leaf):
+    """``build_group`` for every group ``(b, e)`` in parallel."""
     for g in prange(groups.shape[0]):
-        b, e = groups[g, 0], groups[g, 1]
-        sort_group(box, orders, b, e)
-        write_box(box, orders[0], b, e, p_lower, p_upper, 2 * b)
-        sweep_subtree(box, orders, 2 * b, b, e, topdown.START, p_lower, p_upper, p_first, p_count,
-                      areas, flag, tmp, ct, ci, min_leaf, max_leaf)
-        reorder_rows(lower, upper, face, orders[0], b, e)
+        build_group(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count, ct, ci,
+                    min_leaf, max_leaf)
 
 
 # ---------------------------------------------------------------- phase C: pruning
@@ -173,7 +190,8 @@ def slot_area(p_lower, p_upper, s):
 def prune(p_lower, p_upper, p_first, p_count, roots, thr, out, deleted):
     """Promote, from every mini tree, the highest nodes whose area is at most ``thr`` (or that are
     leaves); the inner nodes above them are deleted. Writes the promoted slots to ``out`` and
-    marks deleted slots in ``deleted`` (if it is non-empty); returns how many were promoted."""
+    marks deleted slots in ``deleted`` (if it is non-empty); returns how many were promoted (``out``
+    may be shorter, or empty to count them)."""
     k = 0
     mark = deleted.shape[0] > 0
     stack = np.empty(128, np.int64)
@@ -195,7 +213,8 @@ def prune(p_lower, p_upper, p_first, p_count, roots, thr, out, deleted):
                 stack[sp + 1] = p_first[s]
                 sp += 2
             else:
-                out[k] = s
+                if k < out.shape[0]:
+                    out[k] = s
                 k += 1
     return k
 
@@ -207,7 +226,7 @@ def choose_pruning(pool, roots, threshold: float, repeat: bool):
     d = np.maximum(pool.upper[roots].astype(np.float64) - pool.lower[roots].astype(np.float64), 0.0)
     mean = float((d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0]).mean())
     thr = threshold * mean
-    out = np.empty(pool.count.shape[0], np.int64)
+    out = np.empty(0, np.int64)  # count only
     no_marks = np.zeros(0, np.uint8)
     rounds = 1
     if repeat:
@@ -267,10 +286,14 @@ def top_tree(pool, promoted: np.ndarray, opts):
     return NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link
 
 
-def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None) -> BuildResult:
+def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
+                 held_bytes=None) -> BuildResult:
     """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) and
-    the ``t`` that made them skip phase A: BonsaiS brings its own partition, and its reference
-    arrays may have gaps between the groups (the pool then covers the whole capacity)."""
+    the ``t`` that made them skip phase A: BonsaiS brings its own partition (its groups tile the
+    arrays). ``held_bytes``: the bytes of reference arrays alive meanwhile (default: ``refs``),
+    for ``peak_bytes`` (the largest total of the build's arrays at one time: the partition's, or
+    those references with the node pool, the pruning marks and the mini trees' scratch, one group
+    per thread) and ``allocated_bytes`` (every allocation added up)."""
     cap = refs.face.shape[0]
     lower, upper, face = refs
     if groups is None:
@@ -278,29 +301,36 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
         with timer.phase("partition"):
             groups = midpoint_groups(lower, upper, face, t)
     with timer.phase("mini trees"), topdown.dynamic_schedule():
-        box = pack_boxes(lower, upper)
-        orders = np.empty((3, cap), np.int32)
         pool = new_pool(2 * cap - 1)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
-        build_mini_trees(lower, upper, face, box, by_size, orders, *pool, np.empty(cap, np.float32),
-                         np.empty(cap, np.uint8), np.empty(cap, np.int32), *opts.cost_args())
+        build_mini_trees(lower, upper, face, by_size, *pool, *opts.cost_args())
     with timer.phase("pruning"):
         roots = np.ascontiguousarray(2 * groups[:, 0])
         thr, rounds = choose_pruning(pool, roots, float(opts.pruning_threshold), bool(opts.pruning_repeat))
-        out = np.empty(pool.count.shape[0], np.int64)
         deleted = np.zeros(pool.count.shape[0], np.uint8)
-        k = prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, out, deleted)
-        promoted = np.ascontiguousarray(out[:k])
+        k = prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, np.empty(0, np.int64), deleted)
+        promoted = np.empty(k, np.int64)
+        prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, promoted, np.zeros(0, np.uint8))
     with timer.phase("top tree"):
         head = top_tree(pool, promoted, opts)
         free_slots(pool.count, deleted, promoted)
     sizes = groups[:, 1] - groups[:, 0]
+    # every array of the build (the partition's, then the mini trees': pool, pruning marks and the
+    # scratch of the groups being built, one per thread), beside the caller's references
+    extra_stats = dict(extra_stats or {})
+    if held_bytes is None:
+        held_bytes = cap * REF_BYTES  # the caller's references, reordered in place
+    threads = min(numba.get_num_threads(), len(groups))
+    scratch = int(np.sort(sizes)[::-1][:threads].sum()) * MINI_TREE_SCRATCH_BYTES
+    pool_bytes = sum(a.nbytes for a in pool) + deleted.nbytes
+    peak = max(int(extra_stats.get("partition_peak_bytes", 0)), held_bytes + pool_bytes + scratch)
+    allocated = int(extra_stats.get("partition_allocated_bytes", 0)) + pool_bytes + int(sizes.sum()) * MINI_TREE_SCRATCH_BYTES
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
              "mini_trees_pruned": int(deleted[roots].sum()),
              "top_tree_leaves": int(k), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
-             **(extra_stats or {})}
+             **extra_stats, "peak_bytes": int(peak), "allocated_bytes": int(allocated)}
     return BuildResult(pool, -1, References(lower, upper, face), timer.phases, stats, head=head)
 
 

@@ -11,6 +11,7 @@ faces; a face may appear in several leaves.
 from __future__ import annotations
 
 
+from ..kernels.rows import REF_BYTES
 from ..options import BonsaiSOptions
 from ..registry import register_builder
 from .bonsai import auto_mini_tree_size, bonsai_build
@@ -33,8 +34,8 @@ def partition_for(refs: References, geometry, opts, timer: PhaseTimer, refs_per_
     n = refs.face.shape[0]
     t = auto_mini_tree_size(n, refs_per_group) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
     with timer.phase("split partition"):
-        part = split_partition(refs, geometry, t, float(opts.growth), float(opts.max_references),
-                               opts.split_mode == "per_reference")
+        part = split_partition(refs, geometry, t, float(opts.growth), float(opts.max_references), opts.split_mode,
+                               float(opts.huge_straddler), bool(opts.shrink_one_sided))
     return part, t
 
 
@@ -46,5 +47,6 @@ def build_bonsais(refs: References, geometry, opts: BonsaiSOptions, progress) ->
     part, t = partition_for(refs, geometry, opts, timer)
     groups = part.groups.copy()
     groups[:, 1] += groups[:, 0]  # (b, n) -> (b, e)
+    held = refs.face.shape[0] * REF_BYTES + int(part.stats["partition_result_bytes"])
     return bonsai_build(References(part.lower, part.upper, part.face), opts, timer, groups=groups, t=t,
-                        extra_stats=part.stats)
+                        extra_stats=part.stats, held_bytes=held)

@@ -44,35 +44,75 @@ import math
 import numpy as np
 from numba import prange
 
+from ..kernels.aabb import half_area
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, midpoint_plane,
-                            move_rows_up, partition_plane, swap_rows, union_area)
+                            move_rows_up, partition_plane, rows_box, swap_rows, union_area)
 
 INF32 = np.float32(np.inf)
 
 FINAL, KEEP, SPLIT = -1, 0, 1
+"""Actions of a group. A SPLIT is carried out by the per-row ``flags`` (1: split this straddler,
+or shrink it to its one piece), whatever the mode decided them."""
+
+MODE_ALL, MODE_PER_REFERENCE, MODE_MIXED = 0, 1, 2
+MODES = {"all": MODE_ALL, "per_reference": MODE_PER_REFERENCE, "mixed": MODE_MIXED}
+
+ROW_BYTES = REF_BYTES + 1
+"""Bytes of one row of a reference segment: the reference and its decision flag."""
+
+# columns of a level's decisions
+D_ACTION, D_AXIS, D_PLANE, D_EXTRA, D_RIGHT, D_KEEP, D_SPLIT, D_HUGE, D_SHRUNK = range(9)
+N_DEC = 9
 
 
 @kernel
-def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_reference, flags, boxes):
-    """Steps 1-4 for group ``[b, b + n)``. Returns ``(action, axis, plane2, extra, cost_keep,
-    cost_split)``: ``action`` FINAL (at most ``t_max`` references, or centroids the midpoint cannot
-    separate), KEEP or SPLIT; ``extra`` the references a split adds. With ``per_reference``,
-    ``flags[r]`` records which straddlers to split. ``boxes`` is ``(10, 6)`` float32 scratch."""
+def _box_of(lower, upper, r, out):
+    for c in range(3):
+        out[c] = lower[r, c]
+        out[3 + c] = upper[r, c]
+
+
+@kernel
+def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, huge, shrink, flags, boxes, out):
+    """Steps 1-4 for group ``[b, b + n)``; writes a row of decisions to ``out`` (``D_*`` columns):
+    the action (FINAL: at most ``t_max`` references, or centroids the midpoint cannot separate;
+    KEEP; SPLIT), axis, plane (doubled), the references a split adds, the right set's size after
+    the action, the two costs, the straddlers kept whole for being huge and the one-piece
+    straddlers shrunk. For a SPLIT, ``flags[r]`` says which straddlers are split.
+
+    ``mode``: ``MODE_ALL`` splits every straddler or none; ``MODE_PER_REFERENCE`` decides each
+    straddler on its own (its two parts grow the sides' disjoint boxes less than its whole box
+    grows its centroid's side); ``MODE_MIXED`` takes the cheapest of keeping all, splitting all and
+    the per-reference choice. ``huge``: a straddler whose box has more than ``huge`` times the half
+    area of the group's box is never split (``inf``: no such rule). ``shrink``: in the
+    per-reference choice, a straddler whose triangle lies on one side of the plane inside its box
+    (an earlier piece) takes that one piece's box instead of keeping its loose box.
+    ``boxes`` is ``(10, 6)`` float32 scratch."""
+    for k in range(N_DEC):
+        out[k] = 0.0
+    out[D_ACTION] = FINAL
     if n <= t_max:
-        return FINAL, -1, np.float32(0), 0, 0.0, 0.0
+        return
     axis, plane2 = midpoint_plane(cb)
     if axis < 0:
-        return FINAL, -1, np.float32(0), 0, 0.0, 0.0
+        return
     p = plane2 * np.float32(0.5)
     dl, dr, ol, orr, sl, sr, ml, mr = (boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5],
                                        boxes[6], boxes[7])
-    for k in range(8):
+    whole = boxes[8]
+    gb = boxes[9]
+    for k in range(10):
         clear_bounds(boxes[k])
+    huge_area = np.inf
+    if huge < np.inf:
+        rows_box(lower, upper, b, b + n, gb)
+        huge_area = huge * box_area(gb)
     pieces = np.empty((2, 6), np.float32)
     n_dl = n_dr = n_ol = n_or = n_sl = n_sr = 0
     n_two = 0
+    n_huge = 0
     for r in range(b, b + n):
         left_side = lower[r, axis] + upper[r, axis] < plane2
         if lower[r, axis] < p < upper[r, axis]:
@@ -83,6 +123,20 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
             else:
                 grow_box(orr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 n_or += 1
+            flags[r] = 0
+            if huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
+                                                upper[r, 2]) > huge_area:
+                n_huge += 1  # never split: whole on its side in the split sets too
+                if left_side:
+                    grow_box(sl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                    n_sl += 1
+                else:
+                    grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                    n_sr += 1
+                continue
+            if mode == MODE_PER_REFERENCE:
+                continue  # the split sets are needed for the all-or-none cost only
+            flags[r] = 1
             # ... splitting gives its parts on both sides
             lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
             if lok:
@@ -93,6 +147,9 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
                 n_sr += 1
             if lok and rok:
                 n_two += 1
+            if not lok and not rok:  # no part found: the row stays as it is and goes right
+                grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                n_sr += 1
         elif left_side:
             grow_box(dl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
             n_dl += 1
@@ -101,12 +158,18 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
             n_dr += 1
     n_l_keep = n_dl + n_ol
     if n_l_keep == 0 or n_l_keep == n:  # the midpoint fell on the lower bound (adjacent floats)
-        return FINAL, -1, np.float32(0), 0, 0.0, 0.0
+        return
+    out[D_AXIS] = axis
+    out[D_PLANE] = plane2
+    out[D_HUGE] = n_huge
     cost_keep = union_area(dl, ol) * n_l_keep + union_area(dr, orr) * (n_dr + n_or)
-    if not per_reference:
-        cost_split = union_area(dl, sl) * (n_dl + n_sl) + union_area(dr, sr) * (n_dr + n_sr)
-        extra = n_two
-    else:
+    cost_all = np.inf
+    if mode != MODE_PER_REFERENCE and n_dl + n_sl > 0 and n_dr + n_sr > 0:
+        cost_all = union_area(dl, sl) * (n_dl + n_sl) + union_area(dr, sr) * (n_dr + n_sr)
+    cost_per = np.inf
+    extra = 0
+    n_shrunk = 0
+    if mode != MODE_ALL:
         # each straddler on its own: splitting grows the disjoint boxes by its two parts, keeping
         # grows one of them by its whole box; split when that is cheaper (SAH increase of the sides)
         for k in range(6):
@@ -116,68 +179,110 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, per_refer
         a_dr = box_area(dr)
         m_l = n_dl
         m_r = n_dr
-        extra = 0
-        whole = boxes[8]
         for r in range(b, b + n):
             if not (lower[r, axis] < p < upper[r, axis]):
                 continue
-            flags[r] = 0
             left_side = lower[r, axis] + upper[r, axis] < plane2
-            lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
-            if lok and rok:
-                d_split = ((union_area(dl, pieces[0]) - a_dl) * n_dl + union_area(dl, pieces[0])
-                           + (union_area(dr, pieces[1]) - a_dr) * n_dr + union_area(dr, pieces[1]))
-                for c in range(3):
-                    whole[c] = lower[r, c]
-                    whole[3 + c] = upper[r, c]
-                if left_side:
-                    d_keep = (union_area(dl, whole) - a_dl) * n_dl + union_area(dl, whole)
-                else:
-                    d_keep = (union_area(dr, whole) - a_dr) * n_dr + union_area(dr, whole)
-                if d_split < d_keep:
-                    flags[r] = 1
-            if flags[r] == 1:
+            f = 0
+            lok = rok = False
+            if not (huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0],
+                                                     upper[r, 1], upper[r, 2]) > huge_area):
+                lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
+                if lok and rok:
+                    d_split = ((union_area(dl, pieces[0]) - a_dl) * n_dl + union_area(dl, pieces[0])
+                               + (union_area(dr, pieces[1]) - a_dr) * n_dr + union_area(dr, pieces[1]))
+                    _box_of(lower, upper, r, whole)
+                    if left_side:
+                        d_keep = (union_area(dl, whole) - a_dl) * n_dl + union_area(dl, whole)
+                    else:
+                        d_keep = (union_area(dr, whole) - a_dr) * n_dr + union_area(dr, whole)
+                    if d_split < d_keep:
+                        f = 1
+                elif shrink and (lok or rok):
+                    f = 1
+            if mode == MODE_PER_REFERENCE:
+                flags[r] = f
+            if f == 1 and lok and rok:
                 grow_box(ml, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
                 grow_box(mr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
                 m_l += 1
                 m_r += 1
                 extra += 1
+            elif f == 1:  # one piece: the row shrinks to it, on its side
+                s = 0 if lok else 1
+                if lok:
+                    grow_box(ml, pieces[s, 0], pieces[s, 1], pieces[s, 2], pieces[s, 3], pieces[s, 4], pieces[s, 5])
+                    m_l += 1
+                else:
+                    grow_box(mr, pieces[s, 0], pieces[s, 1], pieces[s, 2], pieces[s, 3], pieces[s, 4], pieces[s, 5])
+                    m_r += 1
+                n_shrunk += 1
             elif left_side:
                 grow_box(ml, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 m_l += 1
             else:
                 grow_box(mr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 m_r += 1
-        cost_split = box_area(ml) * m_l + box_area(mr) * m_r
-    if cost_split < cost_keep:
-        return SPLIT, axis, plane2, extra, cost_keep, cost_split
-    return KEEP, axis, plane2, 0, cost_keep, cost_split
+        if m_l > 0 and m_r > 0:
+            cost_per = box_area(ml) * m_l + box_area(mr) * m_r
+    out[D_KEEP] = cost_keep
+    if mode == MODE_MIXED and cost_per <= cost_all and cost_per < cost_keep:
+        for r in range(b, b + n):  # the per-reference choice wins: its flags
+            if lower[r, axis] < p < upper[r, axis]:
+                lok = rok = False
+                f = 0
+                if not (huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0],
+                                                         upper[r, 1], upper[r, 2]) > huge_area):
+                    lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
+                    if lok and rok:
+                        d_split = ((union_area(dl, pieces[0]) - a_dl) * n_dl + union_area(dl, pieces[0])
+                                   + (union_area(dr, pieces[1]) - a_dr) * n_dr + union_area(dr, pieces[1]))
+                        _box_of(lower, upper, r, whole)
+                        left_side = lower[r, axis] + upper[r, axis] < plane2
+                        if left_side:
+                            d_keep = (union_area(dl, whole) - a_dl) * n_dl + union_area(dl, whole)
+                        else:
+                            d_keep = (union_area(dr, whole) - a_dr) * n_dr + union_area(dr, whole)
+                        f = 1 if d_split < d_keep else 0
+                    elif shrink and (lok or rok):
+                        f = 1
+                flags[r] = f
+    if mode == MODE_ALL or (mode == MODE_MIXED and cost_all < cost_per):
+        if cost_all < cost_keep:
+            out[D_ACTION] = SPLIT
+            out[D_EXTRA] = n_two
+            out[D_RIGHT] = n_dr + n_sr
+            out[D_SPLIT] = cost_all
+            return
+    elif cost_per < cost_keep:
+        out[D_ACTION] = SPLIT
+        out[D_EXTRA] = extra
+        out[D_RIGHT] = m_r
+        out[D_SPLIT] = cost_per
+        out[D_SHRUNK] = n_shrunk
+        return
+    out[D_ACTION] = KEEP
+    out[D_RIGHT] = n_dr + n_or
+    out[D_SPLIT] = min(cost_all, cost_per)
 
 
 @parallel_kernel
-def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, per_reference, flags, out):
-    """``decide_group`` for every group of a level; ``out`` rows: action, axis, plane2 (as float),
-    extra, cost_keep, cost_split."""
+def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, flags, out):
+    """``decide_group`` for every group ``(b, n, cap)`` of a level (in one segment); ``out`` gets
+    one row of ``N_DEC`` decisions per group."""
     for g in prange(groups.shape[0]):
         boxes = np.empty((10, 6), np.float32)
-        a, ax, pl, ex, ck, cs = decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1],
-                                             groups_cb[g], t_max, per_reference, flags, boxes)
-        out[g, 0] = a
-        out[g, 1] = ax
-        out[g, 2] = pl
-        out[g, 3] = ex
-        out[g, 4] = ck
-        out[g, 5] = cs
+        decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups_cb[g], t_max, mode,
+                     huge, shrink, flags, boxes, out[g])
 
 
 @kernel
-def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q):
+def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q_lower, q_upper, q_face, q):
     """Split straddler ``r`` of a splitting group; returns ``(goes_left, q)``.
 
     With parts on both sides the row becomes its part below the plane (it goes left) and its part
-    above is written to row ``q`` (behind the group: the right set), ``q`` advancing; with one part
-    the row takes that part's box and goes to its side.
-    """
+    above is written to row ``q`` of the ``q_*`` arrays (behind the group, or the right set's new
+    segment), ``q`` advancing; with one part the row takes that part's box and goes to its side."""
     lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
     s = 0 if lok else 1
     if lok or rok:
@@ -186,18 +291,25 @@ def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q):
             upper[r, k] = pieces[s, 3 + k]
     if lok and rok:
         for k in range(3):
-            lower[q, k] = pieces[1, k]
-            upper[q, k] = pieces[1, 3 + k]
-        face[q] = face[r]
+            q_lower[q, k] = pieces[1, k]
+            q_upper[q, k] = pieces[1, 3 + k]
+        q_face[q] = face[r]
         return True, q + 1
     return lok, q
 
 
 @kernel
-def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, plane2, per_reference, flags,
-                children, children_cb):
-    """Carry out a KEEP or SPLIT of group ``[b, b + n)`` in its slice ``[b, b + cap)``; writes the two
-    children as ``(b, n, cap)`` rows and their centroid bounds."""
+def _copy_row(lower, upper, face, r, d_lower, d_upper, d_face, q):
+    for k in range(3):
+        d_lower[q, k] = lower[r, k]
+        d_upper[q, k] = upper[r, k]
+    d_face[q] = face[r]
+
+
+@kernel
+def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, plane2, flags, children, children_cb):
+    """Carry out a KEEP or SPLIT of group ``[b, b + n)`` in its slice ``[b, b + cap)`` (the split
+    fits); writes the two children as ``(b, n, cap)`` rows and their centroid bounds."""
     p = plane2 * np.float32(0.5)
     if action == KEEP:
         m = partition_plane(lower, upper, face, b, b + n, axis, plane2, children_cb[0], children_cb[1])
@@ -210,22 +322,21 @@ def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, pl
         # test is written out in both scans: behind a helper called per row, the loop ran eight
         # times slower (a real call with a dozen array arguments), and so did keeping the
         # children's centroid bounds up to date here (they are computed afterwards)
-        split_all = not per_reference
         q = b + n
         i = b
         j = b + n - 1
         while True:
             while i <= j:
-                if lower[i, axis] < p < upper[i, axis] and (split_all or flags[i] == 1):
-                    left, q = _split_row(lower, upper, face, vertices, faces, i, axis, p, pieces, q)
+                if lower[i, axis] < p < upper[i, axis] and flags[i] == 1:
+                    left, q = _split_row(lower, upper, face, vertices, faces, i, axis, p, pieces, lower, upper, face, q)
                 else:
                     left = lower[i, axis] + upper[i, axis] < plane2
                 if not left:
                     break
                 i += 1
             while j > i:
-                if lower[j, axis] < p < upper[j, axis] and (split_all or flags[j] == 1):
-                    left, q = _split_row(lower, upper, face, vertices, faces, j, axis, p, pieces, q)
+                if lower[j, axis] < p < upper[j, axis] and flags[j] == 1:
+                    left, q = _split_row(lower, upper, face, vertices, faces, j, axis, p, pieces, lower, upper, face, q)
                 else:
                     left = lower[j, axis] + upper[j, axis] < plane2
                 if left:
@@ -254,110 +365,231 @@ def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, pl
     children[1, 2] = cap - n_left - free_left
 
 
+@kernel
+def apply_group_out(lower, upper, face, vertices, faces, b, n, cap, axis, plane2, flags, d_lower, d_upper,
+                    d_face, d, d_cap, children, children_cb):
+    """Carry out the SPLIT of a group whose split does not fit in its slice: the left set stays at
+    the front of the slice ``[b, b + cap)`` and keeps all of it (the right set's old rows are its
+    free space); the right set (right-only rows and the upper parts of split rows) is written to
+    rows ``[d, d + d_cap)`` of the new segment ``d_*`` (the slides' "allocate more memory for the
+    right set + 20 %"). One stable pass: rows keep their order on both sides."""
+    p = plane2 * np.float32(0.5)
+    pieces = np.empty((2, 6), np.float32)
+    w = b
+    q = d
+    for r in range(b, b + n):
+        if lower[r, axis] < p < upper[r, axis] and flags[r] == 1:
+            left, q = _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, d_lower, d_upper, d_face, q)
+        else:
+            left = lower[r, axis] + upper[r, axis] < plane2
+        if left:
+            if w != r:
+                _copy_row(lower, upper, face, r, lower, upper, face, w)
+            w += 1
+        else:
+            _copy_row(lower, upper, face, r, d_lower, d_upper, d_face, q)
+            q += 1
+    centroid_bounds(lower, upper, b, w, children_cb[0])
+    centroid_bounds(d_lower, d_upper, d, q, children_cb[1])
+    children[0, 0] = b
+    children[0, 1] = w - b
+    children[0, 2] = cap
+    children[1, 0] = d
+    children[1, 1] = q - d
+    children[1, 2] = d_cap
+
+
 @parallel_kernel
-def apply_level(lower, upper, face, vertices, faces, groups, decisions, per_reference, flags, children,
-                children_cb):
-    """``apply_group`` for every group of a level that is split (action KEEP or SPLIT)."""
+def apply_level(lower, upper, face, vertices, faces, groups, decisions, out_b, out_cap, flags, d_lower, d_upper,
+                d_face, children, children_cb):
+    """``apply_group`` (or ``apply_group_out`` where ``out_b >= 0``: the right set goes to the new
+    segment ``d_*`` at ``out_b``, ``out_cap`` rows) for every group of a level in one segment that
+    is split (action KEEP or SPLIT)."""
     for g in prange(groups.shape[0]):
-        a = int(decisions[g, 0])
+        a = int(decisions[g, D_ACTION])
         if a == FINAL:
             continue
-        apply_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2], a,
-                    int(decisions[g, 1]), np.float32(decisions[g, 2]), per_reference, flags,
-                    children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+        if out_b[g] >= 0:
+            apply_group_out(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2],
+                            int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), flags, d_lower, d_upper,
+                            d_face, out_b[g], out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+        else:
+            apply_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2], a,
+                        int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), flags,
+                        children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+
+
+@kernel
+def compact_in_place(lower, upper, face, src_b, n, dst_b):
+    """Move the groups ``(src_b[g], n[g])`` of one segment to ``dst_b[g]``, in order; every
+    ``dst_b[g] <= src_b[g]`` and groups are given by increasing position, so each move goes down
+    over rows already moved or its own (copied forwards)."""
+    for g in range(src_b.shape[0]):
+        s, d = src_b[g], dst_b[g]
+        if s == d:
+            continue
+        for k in range(n[g]):
+            for c in range(3):
+                lower[d + k, c] = lower[s + k, c]
+                upper[d + k, c] = upper[s + k, c]
+            face[d + k] = face[s + k]
 
 
 @parallel_kernel
-def relocate(lower, upper, face, groups, new_b, n_lower, n_upper, n_face):
-    """Copy every group's rows to its offset in the new arrays."""
-    for g in prange(groups.shape[0]):
-        b, n, d = groups[g, 0], groups[g, 1], new_b[g]
-        for k in range(n):
+def copy_groups(lower, upper, face, src_b, n, d_lower, d_upper, d_face, dst_b):
+    """Copy the groups ``(src_b[g], n[g])`` to ``dst_b[g]`` of other arrays (disjoint ranges)."""
+    for g in prange(src_b.shape[0]):
+        s, d = src_b[g], dst_b[g]
+        for k in range(n[g]):
             for c in range(3):
-                n_lower[d + k, c] = lower[b + k, c]
-                n_upper[d + k, c] = upper[b + k, c]
-            n_face[d + k] = face[b + k]
+                d_lower[d + k, c] = lower[s + k, c]
+                d_upper[d + k, c] = upper[s + k, c]
+            d_face[d + k] = face[s + k]
 
 
 class Partition:
-    """The result of :func:`split_partition`: the reference arrays (with gaps), the final groups as
-    ``(G, 2)`` rows ``(b, n)``, and statistics."""
+    """The result of :func:`split_partition`: the reference arrays, compact (the groups tile
+    ``[0, R)``), the final groups as ``(G, 2)`` rows ``(b, n)``, and statistics."""
 
     def __init__(self, lower, upper, face, groups, stats):
         self.lower, self.upper, self.face, self.groups, self.stats = lower, upper, face, groups, stats
 
 
-def split_partition(refs, geometry, t_max: int, growth: float, max_references: float,
-                    per_reference: bool) -> Partition:
+class _Ledger:
+    """Bytes of the arrays a build holds: current, peak and cumulative (every allocation added)."""
+
+    def __init__(self, start: int = 0):
+        self.now = self.peak = int(start)
+        self.allocated = 0
+
+    def alloc(self, nbytes: int):
+        self.now += int(nbytes)
+        self.allocated += int(nbytes)
+        self.peak = max(self.peak, self.now)
+
+    def free(self, nbytes: int):
+        self.now -= int(nbytes)
+
+
+def _segment(rows: int, ledger: _Ledger):
+    ledger.alloc(rows * ROW_BYTES)
+    return [np.empty((rows, 3), np.float32), np.empty((rows, 3), np.float32), np.empty(rows, np.int32),
+            np.zeros(rows, np.uint8)]
+
+
+def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
+                    huge: float = np.inf, shrink: bool = False) -> Partition:
     """Run the SAH guided split partition over ``refs`` until groups hold at most ``t_max``
-    references (see the module docstring)."""
+    references (see the module docstring); ``mode``, ``huge`` and ``shrink`` as in
+    :func:`decide_group` (``mode`` a key of ``MODES``, or True / False for per_reference / all)."""
+    if isinstance(mode, bool):
+        mode = "per_reference" if mode else "all"
+    mode_i = MODES[mode]
     n0 = refs.face.shape[0]
     cap_total = max(n0, int(math.floor(max_references * n0)))
-    capacity = min(cap_total + 1, int(math.ceil((1.0 + growth) * n0)) + 1)
-    lower = np.empty((capacity, 3), np.float32)
-    upper = np.empty((capacity, 3), np.float32)
-    face = np.empty(capacity, np.int32)
+    capacity = max(n0, min(cap_total, int(math.ceil((1.0 + growth) * n0))))
+    # the caller's references stay alive during the build: they are counted too
+    ledger = _Ledger(n0 * REF_BYTES)
+    segs = [_segment(capacity, ledger)]
+    lower, upper, face, _ = segs[0]
     lower[:n0], upper[:n0], face[:n0] = refs.lower, refs.upper, refs.face
-    flags = np.zeros(capacity, np.uint8)
-    peak = capacity * REF_BYTES
     vertices, faces = geometry
     cb = np.empty(6, np.float32)
     centroid_bounds(lower, upper, 0, n0, cb)
-    level = np.array([[0, n0, capacity]], np.int64)
+    level = np.array([[0, 0, n0, capacity]], np.int64)  # rows (segment, b, n, cap)
     level_cb = cb[None].copy()
-    final_groups = []  # rows (b, n, cap) that no longer change
+    final_groups = []  # rows (segment, b, n) that no longer change
     total = n0
-    n_split = n_keep = growths = levels = 0
+    n_split = n_keep = growths = levels = n_huge = n_shrunk = 0
+    grown_rows = 0
     while level.shape[0]:
         levels += 1
-        dec = np.empty((level.shape[0], 6), np.float64)
-        decide_level(lower, upper, face, vertices, faces, level, level_cb, t_max, per_reference, flags, dec)
-        action = dec[:, 0].astype(np.int64)
-        extra = dec[:, 3].astype(np.int64)
+        dec = np.empty((level.shape[0], N_DEC), np.float64)
+        for s in np.unique(level[:, 0]):
+            idx = np.flatnonzero(level[:, 0] == s)
+            lo, hi, fc, fl = segs[s]
+            sub = np.empty((idx.size, N_DEC), np.float64)
+            decide_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
+                         np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), fl, sub)
+            dec[idx] = sub
+        action = dec[:, D_ACTION].astype(np.int64)
+        extra = dec[:, D_EXTRA].astype(np.int64)
         # the hard cap: splits in group order while the total stays within it, the rest keep
         for g in np.flatnonzero(action == SPLIT):
             if total + extra[g] > cap_total:
                 action[g] = KEEP
                 extra[g] = 0
-                dec[g, 0] = KEEP
+                dec[g, D_ACTION] = KEEP
             else:
                 total += extra[g]
         n_split += int((action == SPLIT).sum())
         n_keep += int((action == KEEP).sum())
-        final_groups.extend(level[action == FINAL].tolist())
-        need = level[:, 1] + extra
-        short = (action == SPLIT) & (need > level[:, 2])
+        n_huge += int(dec[action == SPLIT, D_HUGE].sum())
+        n_shrunk += int(dec[action == SPLIT, D_SHRUNK].sum())
+        fin = action == FINAL
+        final_groups.extend(level[fin, :3].tolist())
+        short = (action == SPLIT) & (level[:, 2] + extra > level[:, 3])
+        out_b = np.full(level.shape[0], -1, np.int64)
+        out_cap = np.zeros(level.shape[0], np.int64)
+        new_seg = -1
         if short.any():
-            # grow: room for every split of this level plus `growth`; final groups give back their slack
+            # grow: a new segment for the right sets of the groups that ran out, each + `growth`
             growths += 1
-            fin = np.array(final_groups, np.int64).reshape(-1, 3)
-            caps_active = np.where(short, np.ceil(need * (1.0 + growth)).astype(np.int64), level[:, 2])
-            all_groups = np.concatenate([fin, level])
-            caps = np.concatenate([fin[:, 1], caps_active])
-            new_b = np.concatenate([[0], np.cumsum(caps)[:-1]]).astype(np.int64)
-            new_cap = int(caps.sum()) + 1
-            peak = max(peak, (lower.shape[0] + new_cap) * REF_BYTES)
-            n_lower = np.empty((new_cap, 3), np.float32)
-            n_upper = np.empty((new_cap, 3), np.float32)
-            n_face = np.empty(new_cap, np.int32)
-            relocate(lower, upper, face, np.ascontiguousarray(all_groups), new_b, n_lower, n_upper, n_face)
-            lower, upper, face = n_lower, n_upper, n_face
-            flags = np.zeros(new_cap, np.uint8)
-            if per_reference:  # the flags were per row: decide this level again at the new offsets
-                moved = np.column_stack([new_b[len(fin):], level[:, 1], caps_active])
-                decide_level(lower, upper, face, vertices, faces, moved, level_cb, t_max, per_reference, flags,
-                             np.empty_like(dec))
-            final_groups = np.column_stack([new_b[:len(fin)], fin[:, 1], fin[:, 1]]).tolist()
-            level = np.column_stack([new_b[len(fin):], level[:, 1], caps_active]).astype(np.int64)
+            need = dec[short, D_RIGHT].astype(np.int64)
+            caps = np.maximum(need, np.ceil(need * (1.0 + growth)).astype(np.int64))
+            out_cap[short] = caps
+            out_b[short] = np.concatenate([[0], np.cumsum(caps)[:-1]])
+            segs.append(_segment(int(caps.sum()), ledger))
+            grown_rows += int(caps.sum())
+            new_seg = len(segs) - 1
         children = np.zeros((2 * level.shape[0], 3), np.int64)
         children_cb = np.empty((2 * level.shape[0], 6), np.float32)
-        apply_level(lower, upper, face, vertices, faces, np.ascontiguousarray(level), dec, per_reference, flags,
-                    children, children_cb)
-        keep = np.repeat(action != FINAL, 2)
-        level, level_cb = children[keep], children_cb[keep]
+        child_seg = np.repeat(level[:, 0], 2)
+        child_seg[1::2][short] = new_seg
+        d_lower, d_upper, d_face, _ = segs[new_seg] if new_seg >= 0 else segs[0]
+        for s in np.unique(level[~fin, 0]):
+            idx = np.flatnonzero((level[:, 0] == s) & ~fin)
+            lo, hi, fc, fl = segs[s]
+            sub_c = np.zeros((2 * idx.size, 3), np.int64)
+            sub_cb = np.empty((2 * idx.size, 6), np.float32)
+            apply_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]), dec[idx],
+                        out_b[idx], out_cap[idx], fl, d_lower, d_upper, d_face, sub_c, sub_cb)
+            rows = np.stack([2 * idx, 2 * idx + 1], 1).ravel()
+            children[rows] = sub_c
+            children_cb[rows] = sub_cb
+        keep = np.repeat(~fin, 2)
+        level = np.column_stack([child_seg[keep], children[keep]]).astype(np.int64)
+        level_cb = children_cb[keep]
+    # gather the groups into one compact array: in place in the first segment when they fit
     groups = np.array(final_groups, np.int64).reshape(-1, 3)
-    groups = groups[np.argsort(groups[:, 0], kind="stable")]
-    stats = {"references_after_partition": int(groups[:, 1].sum()), "split_steps": n_split, "plain_steps": n_keep,
-             "partition_levels": levels, "growths": growths, "reference_capacity": int(lower.shape[0]),
-             "peak_reference_bytes": int(peak)}
-    return Partition(lower, upper, face, np.ascontiguousarray(groups[:, :2]), stats)
+    groups = groups[np.lexsort((groups[:, 1], groups[:, 0]))]  # by segment, then position
+    sizes = groups[:, 2]
+    r_total = int(sizes.sum())
+    dst = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    first = groups[:, 0] == 0
+    if r_total <= capacity:
+        result_bytes = capacity * REF_BYTES  # the first segment's arrays, less its flags
+        out_lower, out_upper, out_face = segs[0][0], segs[0][1], segs[0][2]
+        compact_in_place(out_lower, out_upper, out_face, np.ascontiguousarray(groups[first, 1]),
+                         np.ascontiguousarray(sizes[first]), np.ascontiguousarray(dst[first]))
+        rest = ~first
+    else:
+        result_bytes = r_total * REF_BYTES
+        ledger.alloc(result_bytes)
+        out_lower = np.empty((r_total, 3), np.float32)
+        out_upper = np.empty((r_total, 3), np.float32)
+        out_face = np.empty(r_total, np.int32)
+        rest = np.ones(len(groups), bool)
+    for s in np.unique(groups[rest, 0]):
+        idx = np.flatnonzero(rest & (groups[:, 0] == s))
+        lo, hi, fc, _ = segs[s]
+        copy_groups(lo, hi, fc, np.ascontiguousarray(groups[idx, 1]), np.ascontiguousarray(sizes[idx]),
+                    out_lower, out_upper, out_face, np.ascontiguousarray(dst[idx]))
+    stats = {"references_after_partition": r_total, "split_steps": n_split, "plain_steps": n_keep,
+             "partition_levels": levels, "growths": growths, "grown_rows": grown_rows,
+             "reference_capacity": int(capacity), "huge_straddlers_kept": n_huge, "one_piece_shrunk": n_shrunk,
+             "partition_peak_bytes": int(ledger.peak), "partition_allocated_bytes": int(ledger.allocated),
+             "partition_result_bytes": int(result_bytes)}
+    segs.clear()
+    groups_out = np.ascontiguousarray(np.column_stack([dst, sizes]))
+    return Partition(out_lower[:r_total], out_upper[:r_total], out_face[:r_total], groups_out, stats)
