@@ -16,10 +16,12 @@ from .api import build, method_options, methods
 from .bvh import BVH
 from .mesh import Mesh
 from .traversal import Hits
+from .queries import AllHits, ClosestPoints
+from .scene import Scene, SceneHits
 
 
 __all__ = ["build", "methods", "method_options", "BVH", "Hits", "Mesh", "load_mesh", "scenes", "clear_cache",
-           "__version__"]
+           "__version__", "AllHits", "ClosestPoints", "Scene", "SceneHits"]
 
 
 def __getattr__(name):

@@ -177,6 +177,307 @@ class BVH:
         tmax = _validate.as_ray_bounds(t_max, n, "t_max", np.inf)
         return org, dirs, tmin, tmax
 
+    # ================================================================== queries (issue 14)
+    # intersect_all, count, winding_number, contains, closest_point, signed_distance, refit,
+    # query_data and pickling. The kernels live in bonsai_bvh/queries/ (one module per query);
+    # these methods validate, choose threads and cache what a query derives from the tree.
+
+    def _qcache(self) -> dict:
+        c = self.__dict__.get("_query_cache")
+        if c is None:
+            c = self.__dict__["_query_cache"] = {}
+        return c
+
+    def _leaf_tri(self) -> np.ndarray:
+        """``(R, 9)`` float32 leaf triangles for the query kernels (our own copy, cached)."""
+        c = self._qcache()
+        if "tri" not in c:
+            c["tri"] = leaf_triangles(self.vertices, self.faces, self.prim_ids)
+        return c["tri"]
+
+    def query_data(self, width: int = DEFAULT_WIDTH):
+        """The arrays that ``bonsai_bvh.queries.closest_hit``, ``any_hit`` and ``closest_point``
+        take inside your own ``@numba.njit`` code (a :class:`~bonsai_bvh.queries.QueryData`)."""
+        from .queries.per_ray import QueryData
+
+        w = self.wide(width)
+        return QueryData(w.bounds, w.child, w.count, self._leaf_tri(), self.prim_ids, w.depth * w.width + 2)
+
+    def intersect_all(self, origins, directions, t_min=0.0, t_max=np.inf, *, unique: bool = True,
+                      width: int = DEFAULT_WIDTH, n_threads: int | None = None, progress=None):
+        """Every hit along every ray, sorted by ``t``, with no cap on their number.
+
+        Parameters
+        ----------
+        origins, directions, t_min, t_max, width, n_threads, progress
+            As for :meth:`intersect`.
+        unique : bool
+            True (default): a crossing through an edge or a vertex shared by several faces is
+            reported once, by one of them (a tie rule on the exact edge functions, see
+            ``queries/_common.py``: it depends on vertex positions only, so unwelded copies of a
+            vertex count as one). Where the ray only touches the surface at a shared edge (a
+            silhouette) it is reported by none or by two faces, so the count has the parity of the
+            crossings on a closed mesh. On an open mesh's boundary edge, a ray exactly through it
+            may be reported or not. False: every face the closed watertight test of
+            :meth:`intersect` hits, so a ray through a shared edge reports both faces and the first
+            hit of each ray is exactly ``intersect``'s.
+
+        Returns
+        -------
+        AllHits
+            ``offsets (n + 1,) int64`` and, per hit, ``t (H,) float32``, ``face (H,) int32``,
+            ``u, v (H,) float32``; ray ``i``'s hits are ``offsets[i]:offsets[i + 1]``, sorted by
+            ``(t, face)``. A face split by the builder into several references is reported once.
+        """
+        from .queries.all_hits import intersect_all
+
+        unique = _check_bool(unique, "unique")
+        org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
+        w = self.wide(width)
+        tri = self._leaf_tri()
+        with thread_limit(_threads(n_threads)):
+            return intersect_all(w, tri, self.prim_ids, org, dirs, tmin, tmax, unique, w.depth * w.width + 2,
+                                 progress=progress)
+
+    def count(self, origins, directions, t_min=0.0, t_max=np.inf, *, unique: bool = True,
+              width: int = DEFAULT_WIDTH, n_threads: int | None = None, progress=None) -> np.ndarray:
+        """Number of hits of every ray: ``(n,)`` int32, the ``counts`` of :meth:`intersect_all`
+        with the same arguments, without storing the hits."""
+        from .queries.all_hits import count_hits
+
+        unique = _check_bool(unique, "unique")
+        if self.n_references != self.n_triangles:  # split faces: duplicates must be seen to be dropped
+            return self.intersect_all(origins, directions, t_min, t_max, unique=unique, width=width,
+                                      n_threads=n_threads, progress=progress).counts.astype(np.int32)
+        org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
+        w = self.wide(width)
+        with thread_limit(_threads(n_threads)):
+            return count_hits(w, self._leaf_tri(), org, dirs, tmin, tmax, unique, w.depth * w.width + 2,
+                              progress=progress)
+
+    def winding_number(self, points, *, accuracy: float = 2.0, n_threads: int | None = None,
+                       progress=None) -> np.ndarray:
+        """Generalised winding number of the mesh at each point (``queries/winding.py``).
+
+        1 inside and 0 outside a closed mesh whose faces wind counter-clockwise seen from outside
+        (-1 inside when they wind the other way), k inside k overlapping closed shells, about 0.5
+        on the surface, and a smooth "inside-ness" around open meshes (it jumps by 1 across the
+        surface). Far parts of the tree are summed by their second-order expansion (Barill et al.
+        2018), near ones exactly.
+
+        Parameters
+        ----------
+        points : (n, 3) or (3,) array_like
+            Query points (converted to float64).
+        accuracy : float
+            Barill's beta, ``>= 1``: a node is expanded when the point is farther than
+            ``accuracy`` times its radius; larger is more exact and slower (the error falls
+            roughly as ``accuracy ** -3``).
+
+        Returns
+        -------
+        (n,) float64
+        """
+        from .queries._common import as_points
+        from .queries.winding import winding_numbers
+
+        pts = as_points(points)
+        acc = _validate.check_float(accuracy, "accuracy", 1.0)
+        with thread_limit(_threads(n_threads)):
+            return winding_numbers(self.nodes, self.depth, self._leaf_tri(), self._winding_data(), pts, acc,
+                                   progress=progress)
+
+    def _winding_data(self):
+        from .queries.winding import winding_data
+
+        c = self._qcache()
+        if "winding" not in c:
+            c["winding"] = winding_data(self.nodes, self._leaf_tri(), self.prim_ids, self.n_triangles)
+        return c["winding"]
+
+    def contains(self, points, *, method: str = "winding", accuracy: float = 2.0, surface_distance: float = 0.0,
+                 width: int = DEFAULT_WIDTH, n_threads: int | None = None, progress=None) -> np.ndarray:
+        """Whether each point is inside the mesh: ``(n,)`` bool.
+
+        Parameters
+        ----------
+        points : (n, 3) or (3,) array_like
+        method : {"winding", "parity"}
+            ``"winding"`` (default): winding number ``>= 0.5`` (:meth:`winding_number`); right for
+            closed meshes, inside either shell where closed shells overlap (non-manifold unions),
+            and a best guess across the holes of an open mesh; faces wound inwards read as
+            outside. ``"parity"``: an odd number of exact crossings (:meth:`count` with
+            ``unique=True``) along a ray from the point rounded to float32; exact for closed
+            meshes whatever their orientation, meaningless for open ones, and overlapping shells
+            cancel.
+        accuracy : float
+            For ``"winding"``, see :meth:`winding_number`.
+        surface_distance : float
+            Points within this distance of the surface count as inside (0: no such test). A point
+            on the surface has a winding number near 0.5 on a face (decided either way by
+            rounding) and below it on a convex edge, so pass a small tolerance when on-surface
+            points must be inside.
+        """
+        from .queries._common import as_points, check_nonneg
+
+        if method not in ("winding", "parity"):
+            raise ValueError(f"method must be 'winding' or 'parity', got {method!r}")
+        pts = as_points(points)
+        tol = check_nonneg(surface_distance, "surface_distance", allow_inf=False)
+        if method == "winding":
+            inside = self.winding_number(pts, accuracy=accuracy, n_threads=n_threads, progress=progress) >= 0.5
+        else:
+            from .queries.winding import PARITY_DIRECTION
+
+            with np.errstate(over="ignore"):
+                org = pts.astype(np.float32)
+            n = self.count(org, PARITY_DIRECTION, 0.0, np.inf, unique=True, width=width, n_threads=n_threads,
+                           progress=progress)
+            inside = (n % 2) == 1
+        if tol > 0:
+            inside |= self.closest_point(pts, max_distance=tol, width=width, n_threads=n_threads).face >= 0
+        return inside
+
+    def closest_point(self, points, max_distance: float = np.inf, *, width: int = DEFAULT_WIDTH,
+                      n_threads: int | None = None, progress=None):
+        """The closest point on the mesh to each query point (``queries/closest.py``).
+
+        Parameters
+        ----------
+        points : (n, 3) or (3,) array_like
+            Query points (converted to float64).
+        max_distance : float
+            Only faces within this distance are considered (``inf``: no limit); a smaller value
+            makes the query cheaper.
+
+        Returns
+        -------
+        ClosestPoints
+            ``point (n, 3) float64``, ``face (n,) int32`` (-1 where no face is within
+            ``max_distance``), ``u, v (n,) float64`` (``point = (1 - u - v) v0 + u v1 + v v2``)
+            and ``distance (n,) float64`` (``inf`` for none). Ties go to the smallest face id.
+        """
+        from .queries._common import as_points, check_nonneg
+        from .queries.closest import closest_points
+
+        pts = as_points(points)
+        md = check_nonneg(max_distance, "max_distance")
+        w = self.wide(width)
+        with thread_limit(_threads(n_threads)):
+            return closest_points(w, self._leaf_tri(), self.prim_ids, pts, md, w.depth * w.width + 2,
+                                  progress=progress)
+
+    def signed_distance(self, points, *, accuracy: float = 2.0, width: int = DEFAULT_WIDTH,
+                        n_threads: int | None = None) -> np.ndarray:
+        """Distance to the surface, negative inside: ``(n,)`` float64. The sign is the winding
+        number's (``contains(method="winding")``), so it is right for closed meshes whatever
+        ray would have been unlucky, and a best guess near the holes of open ones."""
+        from .queries._common import as_points
+
+        pts = as_points(points)
+        d = self.closest_point(pts, width=width, n_threads=n_threads).distance
+        inside = self.winding_number(pts, accuracy=accuracy, n_threads=n_threads) >= 0.5
+        return np.where(inside, -d, d)
+
+    def refit(self, vertices, *, rebuild_above: float | None = None, n_threads: int | None = None) -> dict:
+        """Move the mesh's vertices and recompute every box, bottom-up in parallel (same tree).
+
+        The faces (topology) stay; hits stay exact. A reference's new box is its face's whole
+        new triangle box, also for trees whose builder split faces (a clipped part's box is no
+        longer valid after the motion): such trees lose what the splits gained, which the
+        reported SAH ratio shows. The BVH is changed in place: do not refit while another
+        thread queries it.
+
+        Parameters
+        ----------
+        vertices : (V, 3) array_like
+            New positions, as many as before (converted to float32, checked like ``build``'s).
+        rebuild_above : float, optional
+            Rebuild with the same method and options instead when the refit tree's SAH exceeds
+            ``rebuild_above`` times the first SAH (e.g. 1.5).
+        n_threads : int, optional
+
+        Returns
+        -------
+        dict
+            ``sah`` (of the tree now), ``first_sah`` (of the tree as first built, or as loaded),
+            ``sah_ratio`` (refit SAH over ``first_sah``, before any rebuild), ``rebuilt`` (bool)
+            and ``seconds``.
+        """
+        import time
+
+        from .queries._common import bottom_up_order
+        from .queries.refit import refit_boxes
+
+        v = _validate.as_vertices(vertices)
+        if v.shape != self.vertices.shape:
+            raise ValueError(f"vertices must have shape {self.vertices.shape} (the same mesh), got {v.shape}")
+        if rebuild_above is not None:
+            rebuild_above = _validate.check_float(rebuild_above, "rebuild_above", 1.0)
+        first_sah = self.__dict__.get("_first_sah")
+        if first_sah is None:
+            first_sah = self._first_sah = self.sah()
+        v = np.array(v, dtype=np.float32, order="C", copy=True)
+        t0 = time.perf_counter()
+        c = self._qcache()
+        if "order" not in c:
+            c["order"] = bottom_up_order(self.nodes)
+        order, starts = c["order"]
+        n, r = self.n_nodes, self.n_references
+        lower = np.empty((n, 3), np.float32)
+        upper = np.empty((n, 3), np.float32)
+        ref_lower = np.empty((r, 3), np.float32)
+        ref_upper = np.empty((r, 3), np.float32)
+        with thread_limit(_threads(n_threads)):
+            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, order, starts,
+                        ref_lower, ref_upper, lower, upper)
+        nodes = BinaryNodes(lower, upper, self.nodes.first, self.nodes.count)
+        ct = self.options.get("traversal_cost", 1.0)
+        ci = self.options.get("intersection_cost", 1.0)
+        sah = sah_cost(lower, upper, nodes.count, ct, ci)
+        ratio = sah / first_sah if first_sah > 0 else 1.0
+        rebuilt = rebuild_above is not None and ratio > rebuild_above
+        widths = list(self._trace)
+        if rebuilt:
+            from .api import build
+
+            opts = dict(self.options)
+            if n_threads is not None:
+                opts["n_threads"] = n_threads
+            new = build(v, self.faces, method=self.method, **opts)
+            self.__dict__.update({k: getattr(new, k) for k in ("vertices", "nodes", "ref_lower", "ref_upper",
+                                                               "prim_ids", "depth", "build_seconds", "phases",
+                                                               "build_stats")})
+            self._first_sah = sah = new.sah()
+            self._query_cache = {}
+        else:
+            for a in (v, lower, upper, ref_lower, ref_upper):
+                a.setflags(write=False)
+            self.vertices, self.nodes, self.ref_lower, self.ref_upper = v, nodes, ref_lower, ref_upper
+            self._query_cache = {"order": (order, starts)}
+        self._trace = {}
+        with thread_limit(_threads(n_threads)):
+            for w in widths:  # re-derive the layouts that were in use, so the next query pays nothing
+                self._trace_data(w)
+        return {"sah": float(sah), "first_sah": float(first_sah if not rebuilt else self._first_sah),
+                "sah_ratio": float(ratio), "rebuilt": bool(rebuilt), "seconds": time.perf_counter() - t0}
+
+    def __reduce__(self):
+        """Pickle support (``pickle.dumps(bvh)``, multiprocessing): the arrays ``save`` writes and
+        the metadata, nothing derived (so as compact as :meth:`save`); the tree's structure is
+        checked again on unpickling. Unpickling runs whatever code a pickle names: unpickle only
+        data from processes you trust, and use :meth:`save` / :meth:`load` (which never execute
+        code from a file) for anything else."""
+        state = {"vertices": self.vertices, "faces": self.faces, "node_lower": self.nodes.lower,
+                 "node_upper": self.nodes.upper, "node_first": self.nodes.first, "node_count": self.nodes.count,
+                 "prim_ids": self.prim_ids, "ref_lower": self.ref_lower, "ref_upper": self.ref_upper,
+                 "method": self.method, "options": self.options, "build_seconds": self.build_seconds,
+                 "phases": self.phases, "build_stats": self.build_stats,
+                 "first_sah": self.__dict__.get("_first_sah")}
+        return (_bvh_from_state, (type(self), state))
+
+    # ================================================================== end of queries (issue 14)
+
     # ------------------------------------------------------------------ metrics
     def sah(self, traversal_cost: float | None = None, intersection_cost: float | None = None) -> float:
         """SAH cost of the tree (DESIGN.md section 2), by default with the build's constants."""
@@ -250,3 +551,30 @@ def _threads(n_threads):
     from ._runtime import max_threads
 
     return _validate.check_int(n_threads, "n_threads", 1, max_threads())
+
+
+# ====================================================================== queries (issue 14)
+def _check_bool(value, name):
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")
+    return bool(value)
+
+
+def _bvh_from_state(cls, state):
+    """Rebuild a pickled BVH, checking dtypes, shapes and the tree's structure as ``load`` does."""
+    from .serialize import _ARRAYS, _check_structure
+
+    arrays = {}
+    for name, (dtype, tail) in _ARRAYS.items():
+        a = np.ascontiguousarray(state[name])
+        if a.dtype != dtype or a.shape[1:] != tail or a.ndim != 1 + len(tail):
+            raise ValueError(f"pickled BVH: array {name} has dtype {a.dtype} and shape {a.shape}")
+        arrays[name] = a
+    depth = _check_structure("pickled BVH", arrays)
+    nodes = BinaryNodes(arrays["node_lower"], arrays["node_upper"], arrays["node_first"], arrays["node_count"])
+    bvh = cls(arrays["vertices"], arrays["faces"], nodes, arrays["ref_lower"], arrays["ref_upper"],
+              arrays["prim_ids"], depth, str(state["method"]), dict(state["options"]), float(state["build_seconds"]),
+              dict(state["phases"]), dict(state["build_stats"]))
+    if state.get("first_sah") is not None:
+        bvh._first_sah = float(state["first_sah"])
+    return bvh

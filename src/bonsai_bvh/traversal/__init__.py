@@ -73,6 +73,20 @@ class Hits:
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
+    def points(self, mesh) -> np.ndarray:
+        """``(n, 3)`` float32 hit positions ``(1 - u - v) v0 + u v1 + v v2`` on ``mesh`` (the BVH
+        traced, or its mesh), computed in compiled code; NaN rows for misses."""
+        from ..queries.geometry import hit_points
+
+        return hit_points(mesh, self.face, self.u, self.v)
+
+    def normals(self, mesh, normalize: bool = True) -> np.ndarray:
+        """``(n, 3)`` float32 geometric normals ``(v1 - v0) x (v2 - v0)`` of the faces hit (unit
+        length unless ``normalize=False``; the side the face's winding gives); NaN rows for misses."""
+        from ..queries.geometry import face_normals
+
+        return face_normals(mesh, self.face, normalize)
+
 
 def _chunks(n: int):
     for b in range(0, n, CHUNK):
