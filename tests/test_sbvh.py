@@ -259,3 +259,25 @@ def test_huge_and_infinite_coordinates_do_not_corrupt_memory():
     r = subprocess.run([sys.executable, "-c", _HUGE_SCRIPT], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, f"exit {r.returncode}: {r.stderr[-2000:]}"
     assert r.stdout.strip().startswith("ok")
+
+
+def test_binneds_variant_keeps_embree_budgets():
+    """``variant="binneds"``: Embree 2.7's BinnedS (the paper's baseline): per-triangle budgets of
+    4 + min(123, ceil(10 N A_i / sum A)) references, room for all of them (no global cap), spatial
+    splits tried where the object children overlap by 0.2 of the node, no unsplitting."""
+    from bonsai_bvh.builders.sbvh import binneds_budgets
+    from bonsai_bvh.kernels.aabb import face_references
+
+    v, f = mixed_mesh(seed=1)
+    bvh = bonsai_bvh.build(v, f, method="sbvh", variant="binneds", max_leaf_size=2)
+    st = bvh.stats()["builder"]
+    lo, hi, _ = face_references(v, f)
+    budgets = binneds_budgets(lo, hi)
+    assert st["reference_capacity"] == budgets.sum() and budgets.min() >= 4 and budgets.max() <= 127
+    assert st["spatial_splits"] > 0 and st["unsplit"] == 0
+    per_face = np.bincount(bvh.prim_ids, minlength=len(f))
+    assert (per_face >= 1).all() and (per_face <= budgets).all()
+    assert bvh.check() == []
+    _hits_exact(bvh, v, f, n_rays=200)
+    with pytest.raises(ValueError):
+        bonsai_bvh.build(v, f, method="sbvh", variant="embree")

@@ -200,6 +200,11 @@ class SBVHOptions(BinnedOptions):
                                    "float", 1.0, 64.0)
     unsplitting: bool = option(True, "reference unsplitting: keep a straddler whole on one side when that "
                                "is cheaper than splitting it", "bool")
+    variant: str = option("sbvh", "'sbvh': as above; 'binneds': Embree 2.7's BinnedS, the paper's baseline "
+                          "(spatial splits only where the object children overlap by >= 0.2 of the node's area, "
+                          "no unsplitting, each triangle a budget of 4 + min(123, ceil(10 N A_i / sum A)) "
+                          "references, no global cap: alpha, unsplitting and max_references are ignored)",
+                          "choice", None, None, choices=("sbvh", "binneds"))
 
 
 @dataclass(frozen=True)

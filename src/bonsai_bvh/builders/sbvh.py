@@ -96,6 +96,14 @@ N_STATS = 10
 # per-node outcome
 LEAF, SPLIT = 0, 1
 
+# the ``unsplitting`` argument of the kernels is a set of bits
+UNSPLIT, BUDGETS = 1, 2
+BUDGET_SHIFT = 24
+FACE_MASK = np.int32((1 << BUDGET_SHIFT) - 1)
+"""With per-triangle budgets (``variant="binneds"``) each reference's face id carries its remaining
+split budget in bits 24-30 (Embree 2.7 kept it in the top 8 bits of the geometry id); the budget
+moves with the row through every partition and swap."""
+
 
 @kernel
 def new_spatial_scratch(sb):
@@ -241,7 +249,7 @@ def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes,
 
 
 @kernel
-def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb, sscratch):
+def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb, sscratch, fmask):
     """Bin rows ``[b, e)`` into ``sb`` equal spatial bins over the node box on every axis of
     non-zero extent: per bin the box of the reference parts inside it (coordinates permuted, the
     axis first), the references entering it (by their lower bound) and leaving from it (by their
@@ -290,7 +298,7 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
                 bins[a, f, 4] = max(bins[a, f, 4], hb)
                 bins[a, f, 5] = max(bins[a, f, 5], hc)
             else:  # the rarer case: the reference spans several bins
-                chop_into_bins(vertices, faces, face[i], a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
+                chop_into_bins(vertices, faces, face[i] & fmask, a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
 
 
 @kernel
@@ -421,6 +429,9 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
     axes = sscratch[6]
     sides = sscratch[7]
     p = planes[axis, k]
+    budgets = (unsplitting & BUDGETS) != 0
+    fmask = FACE_MASK if budgets else np.int32(-1)
+    unsplitting = unsplitting & UNSPLIT
     org = axes[axis, 0]
     inv = axes[axis, 1]
     last = sb - 1
@@ -454,7 +465,7 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
     f_nr = nr
     if unsplitting:
         for r in range(lt, gt):
-            x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face[r])
+            x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face[r] & fmask)
             lok, rok, L0, L1, L2, L3, L4, L5, R0, R1, R2, R3, R4, R5 = clip_box(
                 x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0],
                 upper[r, 1], upper[r, 2])
@@ -470,10 +481,22 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
     for r in range(lt, gt):
         l0, l1, l2 = lower[r, 0], lower[r, 1], lower[r, 2]
         h0, h1, h2 = upper[r, 0], upper[r, 1], upper[r, 2]
-        x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face[r])
+        x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face[r] & fmask)
         lok, rok, L0, L1, L2, L3, L4, L5, R0, R1, R2, R3, R4, R5 = clip_box(
             x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, l0, l1, l2, h0, h1, h2)
-        if lok and rok:
+        if lok and rok and budgets and (face[r] >> BUDGET_SHIFT) <= 1:
+            # its budget is spent: it cannot be split, and goes whole to its centroid's side (Embree
+            # bins such a reference by its centre)
+            stats[ST_FORCED] += 1
+            if l0 + h0 < p + p if axis == 0 else (l1 + h1 < p + p if axis == 1 else l2 + h2 < p + p):
+                d = WHOLE_LEFT
+                grow_box(lb, l0, l1, l2, h0, h1, h2)
+                nl += 1
+            else:
+                d = WHOLE_RIGHT
+                grow_box(rb, l0, l1, l2, h0, h1, h2)
+                nr += 1
+        elif lok and rok:
             # unsplitting (Stich et al. 4.4): keep it whole on a side when that is cheaper than the split
             c_wl = grown_area(fb[0], l0, l1, l2, h0, h1, h2) * f_nl + fa_r * (f_nr - 1)
             c_wr = fa_l * (f_nl - 1) + grown_area(fb[1], l0, l1, l2, h0, h1, h2) * f_nr
@@ -516,7 +539,7 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
 
 
 @kernel
-def spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, end, axis, p):
+def spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, end, axis, p, fmask):
     """Carry out the decisions of ``spatial_partition`` on the straddlers ``[lt, gt)`` (rows
     ``[gt, end)`` are wholly right): left-going straddlers stay in front, right-going ones join the
     right set, a duplicate keeps its left part in its row and appends its right part behind
@@ -535,7 +558,7 @@ def spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, end, axis,
             flags[i] = flags[k]
             continue
         fc = face[i]
-        x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, fc)
+        x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, fc & fmask)
         lok, rok, L0, L1, L2, L3, L4, L5, R0, R1, R2, R3, R4, R5 = clip_box(
             x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p,
             lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
@@ -547,6 +570,10 @@ def spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, end, axis,
             continue
         if d == DUPLICATE:
             _write_row(lower, upper, q, R0, R1, R2, R3, R4, R5)
+            if fmask != -1:  # budgets: floor(n / 2) stays with the left part, ceil(n / 2) goes right
+                bud = fc >> BUDGET_SHIFT
+                face[i] = (fc & fmask) | ((bud // 2) << BUDGET_SHIFT)
+                fc = (fc & fmask) | ((bud - bud // 2) << BUDGET_SHIFT)
             face[q] = fc
             q += 1
         _write_row(lower, upper, i, L0, L1, L2, L3, L4, L5)
@@ -590,12 +617,14 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
     s_k = -1
     s_cost = np.inf
     sbn = sb
-    if overlap >= alpha_area and area > 0:
+    # alpha_area < 0: Embree's test, relative to the node (overlap >= -alpha_area * A(node))
+    if (overlap >= alpha_area if alpha_area >= 0 else overlap >= -alpha_area * area) and area > 0:
         if cap > n:
             stats[ST_TRIED] += 1
             stats[ST_BINNED] += n
             sbn = spatial_bins_for(n, sb)
-            spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sbn, sscratch)
+            spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sbn, sscratch,
+                         FACE_MASK if (unsplitting & BUDGETS) != 0 else np.int32(-1))
             s_axis, s_k, s_cost = spatial_sweep(n, sbn, sscratch)
         else:
             stats[ST_EXHAUSTED] += 1
@@ -612,7 +641,8 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
         lt, gt, nl, nr, extra, cost = spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap,
                                                         s_axis, s_k, sbn, sscratch, unsplitting, stats)
         if cost < obj_cost:
-            m, q = spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, e, s_axis, p)
+            m, q = spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, e, s_axis, p,
+                                 FACE_MASK if (unsplitting & BUDGETS) != 0 else np.int32(-1))
             stats[ST_SPATIAL] += 1
             stats[ST_DUP] += extra
             for k in range(6):
@@ -780,6 +810,22 @@ def _copy_refs(src_lower, src_upper, src_face, lower, upper, face):
         face[i] = src_face[i]
 
 
+BINNEDS_OVERLAP = 0.2
+"""``variant="binneds"``: spatial splits are tried where the best object split's children overlap
+by at least this fraction of the node's area (Embree 2.7's BinnedS)."""
+
+
+def binneds_budgets(lower, upper):
+    """Embree 2.7's per-triangle split budget (BVH8): ``4 + min(123, max(1, ceil(10 N A_i / sum A)))``
+    references, ``A_i`` the half area of triangle ``i``'s box."""
+    d = np.maximum(upper.astype(np.float64) - lower.astype(np.float64), 0.0)
+    a = d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0]
+    a = np.where(np.isfinite(a), a, 0.0)
+    total = a.sum()
+    share = np.ceil(10.0 * len(a) * a / total) if total > 0 else np.zeros(len(a))
+    return (4 + np.minimum(123, np.maximum(1, share))).astype(np.int64)
+
+
 STAT_NAMES = ("spatial_splits", "object_splits", "median_splits", "unsplit", "forced_unsplit",
               "budget_exhausted_nodes", "spatial_tried", "spatial_rejected", "duplicated",
               "spatial_binned_references", "leaves")
@@ -801,11 +847,20 @@ def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress) -> Build
     timer = PhaseTimer(progress)
     vertices, faces = geometry
     n0 = refs.face.shape[0]
-    cap_total = max(n0, int(math.floor(float(opts.max_references) * n0)))
     ct, ci, min_leaf, max_leaf = opts.cost_args()
     n_bins = int(opts.n_bins)
     sb = int(opts.spatial_bins)
-    unsplitting = bool(opts.unsplitting)
+    binneds = opts.variant == "binneds"
+    unsplitting = int(bool(opts.unsplitting) and not binneds) * UNSPLIT
+    if binneds:
+        if n0 >= 1 << BUDGET_SHIFT:
+            raise ValueError(f"variant='binneds' keeps split budgets in the face ids: at most {(1 << BUDGET_SHIFT) - 1} "
+                             f"triangles, got {n0}")
+        budgets = binneds_budgets(refs.lower, refs.upper)
+        cap_total = int(budgets.sum())  # no global cap: room for every triangle's whole budget
+        unsplitting |= BUDGETS
+    else:
+        cap_total = max(n0, int(math.floor(float(opts.max_references) * n0)))
     with timer.phase("top levels"):
         if cap_total == n0:
             lower, upper, face = refs  # no room to grow: the build's own arrays
@@ -819,6 +874,9 @@ def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress) -> Build
         lo, hi = union_box(refs.lower, refs.upper)
         pool.lower[0], pool.upper[0] = lo, hi
         alpha_area = float(opts.alpha) * half_area(lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])
+        if binneds:
+            face[:n0] |= budgets.astype(np.int32) << BUDGET_SHIFT
+            alpha_area = -BINNEDS_OVERLAP  # relative to the node
         cb = np.empty(6, np.float32)
         centroid_bounds(lower, upper, 0, n0, cb)
         root = np.array([0, START, 0, n0, cap_total], np.int64)
@@ -847,10 +905,16 @@ def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress) -> Build
         task_stats = np.zeros((tasks.shape[0], N_STATS + 1), np.int64)
         build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, *pool, *args, task_stats)
     totals = top_stats + task_stats.sum(axis=0)
+    if binneds:
+        face &= FACE_MASK
     leaf = pool.count > 0
     n_refs = int(pool.count[leaf].sum())
     stats = {name: int(v) for name, v in zip(STAT_NAMES, totals)}
     stats.update(references=n_refs, reference_capacity=int(cap_total),
                  budget_exhausted=bool(stats["budget_exhausted_nodes"] > 0 or stats["forced_unsplit"] > 0),
-                 peak_reference_bytes=int(cap_total * (REF_BYTES + 1)), parallel_tasks=int(tasks.shape[0]))
+                 peak_reference_bytes=int(cap_total * (REF_BYTES + 1)), parallel_tasks=int(tasks.shape[0]),
+                 peak_bytes=int(n0 * REF_BYTES + (cap_total * REF_BYTES if cap_total > n0 else 0) + flags.nbytes
+                                + sum(a.nbytes for a in pool)),
+                 allocated_bytes=int((cap_total * REF_BYTES if cap_total > n0 else 0) + flags.nbytes
+                                     + sum(a.nbytes for a in pool)))
     return BuildResult(pool, 0, References(lower, upper, face), timer.phases, stats)
