@@ -260,10 +260,10 @@ class BVH:
         """Generalised winding number of the mesh at each point (``queries/winding.py``).
 
         1 inside and 0 outside a closed mesh whose faces wind counter-clockwise seen from outside
-        (-1 inside when they wind the other way), k inside k overlapping closed shells, about 0.5
-        on the surface, and a smooth "inside-ness" around open meshes (it jumps by 1 across the
-        surface). Far parts of the tree are summed by their second-order expansion (Barill et al.
-        2018), near ones exactly.
+        (-1 inside when they wind the other way), k inside k overlapping closed shells, and a
+        smooth "inside-ness" around open meshes (it jumps by 1 across the surface; on the surface
+        itself rounding decides which side a point reads as). Far parts of the tree are summed by
+        their second-order expansion (Barill et al. 2018), near ones exactly.
 
         Parameters
         ----------
@@ -271,8 +271,10 @@ class BVH:
             Query points (converted to float64).
         accuracy : float
             Barill's beta, ``>= 1``: a node is expanded when the point is farther than
-            ``accuracy`` times its radius; larger is more exact and slower (the error falls
-            roughly as ``accuracy ** -3``).
+            ``accuracy`` times its radius; larger is more exact and slower. The error falls about
+            as ``accuracy ** -2``: on spheres of 320 to 5,120 faces at most 0.06 at 2 (the
+            default), 0.0099 at 4, 0.0028 at 8 (far below the 0.5 that decides ``contains`` on a
+            closed mesh).
 
         Returns
         -------
@@ -313,10 +315,9 @@ class BVH:
         accuracy : float
             For ``"winding"``, see :meth:`winding_number`.
         surface_distance : float
-            Points within this distance of the surface count as inside (0: no such test). A point
-            on the surface has a winding number near 0.5 on a face (decided either way by
-            rounding) and below it on a convex edge, so pass a small tolerance when on-surface
-            points must be inside.
+            Points within this distance of the surface count as inside (0: no such test). Either
+            method decides a point on the surface (to rounding) either way, so pass a small
+            tolerance when on-surface points must be inside.
         """
         from .queries._common import as_points, check_nonneg
 
