@@ -175,3 +175,45 @@ def test_partition_memory_report_matches_what_was_allocated(growth, t):
     if growth > 0:
         assert st["grown_rows"] <= 1.5 * r
     assert sorted(set(part.face.tolist())) == list(range(len(f)))  # no face lost
+
+
+def test_camera_set_turns_the_chosen_camera():
+    """The several views behind the work-per-ray figures (``views.camera_set``): the chosen camera
+    and the same turned by equal steps about the vertical axis, deterministically."""
+    from bonsai_bvh.views import camera_set
+
+    v, f = mixed_mesh(seed=2)
+    bvh = bonsai_bvh.build(v, f)
+    cams = camera_set(bvh, v.min(0), v.max(0), 16, 16, "outside", 4)
+    assert len(cams) == 4 and [c[1]["turn_degrees"] for c in cams] == [0.0, 90.0, 180.0, 270.0]
+    centre = (v.min(0).astype(np.float64) + v.max(0)) / 2
+    dist = [np.linalg.norm(np.array(c.eye) - centre) for c, _ in cams]
+    np.testing.assert_allclose(dist, dist[0], rtol=1e-9)  # walking round the centre
+    eyes = np.array([c.eye for c, _ in cams])
+    assert len({tuple(np.round(e, 6)) for e in eyes}) == 4
+    again = camera_set(bvh, v.min(0), v.max(0), 16, 16, "outside", 4)
+    assert [c for c, _ in again] == [c for c, _ in cams]
+
+
+def test_allocation_counter_sees_the_build():
+    """``bench/memory.py --count-allocations``: the preloaded counter sees at least the arrays the
+    builder reports allocating, and its peak at least the builder's peak less the references
+    allocated before the build."""
+    import json
+    import subprocess
+    import sys
+
+    from bonsai_bvh.bench.memory import counter_library
+    from conftest import scene_path
+
+    if counter_library() is None:
+        pytest.skip("no C compiler for the allocation counter")
+    scene = scene_path("sponza_dabrovic.obj.gz")
+    r = subprocess.run([sys.executable, "-m", "bonsai_bvh.bench.memory", str(scene), "--method", "bonsais",
+                        "--count-allocations"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    b = out["builder"]
+    assert out["heap_allocated_bytes"] >= b["allocated_bytes"]
+    assert out["heap_peak_bytes"] >= b["peak_bytes"] - 66454 * 28
+    assert out["heap_peak_bytes"] <= out["heap_allocated_bytes"]

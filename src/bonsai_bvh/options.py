@@ -171,6 +171,9 @@ class BonsaiSOptions(BonsaiOptions):
                                    low_open=True)
     shrink_one_sided: bool = option(False, "per reference: a straddler whose triangle lies on one side inside "
                                     "its box (an earlier piece) takes that piece's box", "bool")
+    huge_mode: str = option("keep", "what huge_straddler does: 'keep' the straddler whole; 'aside': leave every "
+                            "huge row out of the costs, always split huge straddlers, and give each huge row a "
+                            "top-tree leaf of its own", "choice", None, None, choices=("keep", "aside"))
 
 
 @dataclass(frozen=True)
@@ -186,6 +189,7 @@ class SweepPreOptions(SweepOptions):
                              choices=("per_reference", "all", "mixed"))
     huge_straddler: float = option(float("inf"), "as for bonsais", "float_inf", 0.0, None, low_open=True)
     shrink_one_sided: bool = option(False, "as for bonsais", "bool")
+    huge_mode: str = option("keep", "as for bonsais", "choice", None, None, choices=("keep", "aside"))
 
 
 @dataclass(frozen=True)

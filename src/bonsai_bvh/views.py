@@ -132,3 +132,37 @@ def choose_camera(bvh, lower, upper, width: int, height: int, view: str = "auto"
         cam, info = frame_scene(lower, upper, width, height), {"kind": "outside"}
     info.update(eye=[float(x) for x in cam.eye], target=[float(x) for x in cam.target], fov=float(cam.fov))
     return cam, info
+
+
+def turned(cam: Camera, degrees: float, up=(0.0, 1.0, 0.0), about=None) -> Camera:
+    """``cam`` turned by ``degrees`` about the vertical axis: through its eye (an inside view looks
+    elsewhere in the room) or, with ``about``, through that point (an outside view walks around the
+    scene, still looking at it)."""
+    u = np.asarray(up, np.float64)
+    u = u / np.linalg.norm(u)
+    a = np.radians(degrees)
+    rot = np.cos(a) * np.eye(3) + np.sin(a) * np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]]) \
+        + (1 - np.cos(a)) * np.outer(u, u)
+    eye, target = np.asarray(cam.eye, np.float64), np.asarray(cam.target, np.float64)
+    if about is None:
+        return Camera(tuple(eye), tuple(eye + rot @ (target - eye)), cam.up, cam.fov, cam.width, cam.height)
+    c = np.asarray(about, np.float64)
+    return Camera(tuple(c + rot @ (eye - c)), tuple(c + rot @ (target - c)), cam.up, cam.fov, cam.width, cam.height)
+
+
+def camera_set(bvh, lower, upper, width: int, height: int, view: str = "auto", n_views: int = 4):
+    """``n_views`` cameras for one scene: :func:`choose_camera`'s, then the same turned by
+    ``360 / n_views`` degree steps about the vertical axis: an inside camera stays at its eye and
+    looks round the room; an outside camera walks round the scene's box centre. Deterministic (it is
+    :func:`choose_camera` plus fixed rotations). One camera decides little: on Conference the four
+    directions from the same eye gave bonsais/sweep work per primary ray 1.20, 0.79, 1.30, 1.01
+    (issue 13). Returns a list of ``(Camera, info)``."""
+    cam, info = choose_camera(bvh, lower, upper, width, height, view)
+    centre = None if info["kind"] == "inside" else (np.asarray(lower, np.float64) + np.asarray(upper, np.float64)) / 2
+    out = []
+    for k in range(max(1, int(n_views))):
+        c = cam if k == 0 else turned(cam, 360.0 * k / n_views, about=centre)
+        d = dict(info, turn_degrees=360.0 * k / n_views, eye=[float(x) for x in c.eye],
+                 target=[float(x) for x in c.target])
+        out.append((c, d))
+    return out

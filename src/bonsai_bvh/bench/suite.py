@@ -6,7 +6,9 @@ Per scene:
 * **Rays**, made once and shared by everyone: primary rays of a ``size`` x ``size`` pinhole camera
   (``view="auto"``: inside the scene when it is a room, found by ``views.py``, else framing
   the scene from outside; ``"outside"`` always frames it, ``"inside"`` requires a room); from their hits, ambient-occlusion rays (cosine-distributed, length
-  ``ao_radius`` x the scene diagonal) and diffuse bounce rays (cosine-distributed, unbounded). Each
+  ``ao_radius`` x the scene diagonal) and diffuse bounce rays (cosine-distributed, unbounded);
+  ``n_views`` cameras (default 4: the chosen one and the same turned by 90, 180 and 270 degrees
+  about the vertical axis, ``views.camera_set``), each ``size / 2`` pixels square. Each
   set is traced for the closest hit and for any hit (occlusion).
 * **Per method and thread count**: a warm-up build (JIT excluded), then the median of ``repeats``
   builds with the time of each phase; SAH, references per triangle, nodes, depth, bytes; the
@@ -61,19 +63,27 @@ def machine() -> dict:
             "platform": platform.platform(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
-def make_rays(mesh, size: int, ao_radius: float, seed: int = 7, view: str = "auto") -> dict:
+def make_rays(mesh, size: int, ao_radius: float, seed: int = 7, view: str = "auto", n_views: int = 1) -> dict:
     """The shared ray sets: ``{name: (origins, directions, t_max)}``, the scene diagonal ``"diag"``
     and the camera ``"view"`` (``views.choose_camera``'s description of it).
 
+    ``n_views > 1``: the primary rays of ``views.camera_set``'s cameras (the chosen one turned by
+    equal steps about the vertical axis), each ``size / sqrt(n_views)`` pixels square so that the
+    total stays about ``size**2``; ``"views"`` lists them all, ``"view"`` is the first.
+
     Raises ``ValueError`` for an unknown ``view``, or ``view="inside"`` on a scene with no room."""
     from ..api import build
-    from ..views import choose_camera
+    from ..views import camera_set
 
     lo, hi = mesh.bounds()
     diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
     ref = build(mesh, method="binned")
-    cam, info = choose_camera(ref, lo, hi, size, size, view)
-    o, d = cam.rays()
+    side = size if n_views <= 1 else max(1, int(round(size / np.sqrt(n_views))))
+    cams = camera_set(ref, lo, hi, side, side, view, n_views)
+    info = cams[0][1]
+    parts = [c.rays() for c, _ in cams]
+    o = np.ascontiguousarray(np.concatenate([p[0] for p in parts]))
+    d = np.ascontiguousarray(np.concatenate([p[1] for p in parts]))
     hits = ref.intersect(o, d)
     rng = np.random.default_rng(seed)
     so, sd, _ = secondary_rays(mesh.vertices, mesh.faces, o, d, hits, rng, offset=1e-5 * diag)
@@ -83,7 +93,8 @@ def make_rays(mesh, size: int, ao_radius: float, seed: int = 7, view: str = "aut
     if len(bo) == 0:
         bo, bd = random_rays(lo, hi, len(o), rng)
     return {"primary": (o, d, np.float32(np.inf)), "ao": (so, sd, np.float32(ao_radius * diag)),
-            "diffuse": (bo, bd, np.float32(np.inf)), "diag": diag, "view": info}
+            "diffuse": (bo, bd, np.float32(np.inf)), "diag": diag, "view": info,
+            "views": [i for _, i in cams]}
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -161,7 +172,7 @@ def _public(d: dict) -> dict:
 
 
 def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, size=1024, ao_radius=0.1,
-                memory=True, view="auto", log=print) -> dict:
+                memory=True, view="auto", n_views=4, log=print) -> dict:
     """Benchmark one scene (see the module docstring); returns its results as a dict."""
     from ..api import build
     from ..io import load_mesh
@@ -169,11 +180,11 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
     from .peers import PEERS
 
     mesh = demo() if path == "demo" else load_mesh(path)
-    rays = make_rays(mesh, size, ao_radius, view=view)
+    rays = make_rays(mesh, size, ao_radius, view=view, n_views=n_views)
     diag = rays["diag"]
     scene = {"scene": Path(path).name, "path": str(path), "triangles": mesh.n_triangles,
              "rays": {k: int(len(rays[k][0])) for k in RAY_SETS}, "ao_length": float(rays["ao"][2]),
-             "view": rays["view"],
+             "view": rays["view"], "views": rays["views"],
              "methods": [], "peers": [], "skipped_peers": {}}
     log(f"{scene['scene']}: {mesh.n_triangles:,} triangles; camera {rays['view']['kind']}; rays: "
         + ", ".join(f"{k} {v:,}" for k, v in scene["rays"].items()))

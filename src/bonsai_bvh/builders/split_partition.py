@@ -25,16 +25,24 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
    slower (4 % of the build).
 5. Recurse until groups hold at most ``T`` references; then Bonsai's phases B-D.
 
-**Memory.** One array for ``(1 + growth) N`` references, filled in place. Each group owns a slice
-``[b, b + cap)`` holding its ``n`` references first. A split group is reordered into
-``[left-only | split | right-only]``; each split reference is overwritten by its part below the
-plane and its part above is appended behind the right-only ones, so the left set is
-``[b, b + nL + nS)`` and the right set follows it. The slice's free space is then rebalanced
-between the children in proportion to their sizes (the right set moves up). When a level's splits
-do not fit in their slices, the array is reallocated with room for them plus ``growth`` (the final
-groups give their slack back at the same time); once the total would pass ``max_references`` times
-the triangle count, groups fall back to the plain midpoint partition. The peak bytes of the
-reference arrays are reported.
+**Memory, in place and growing (the slides).** One segment of ``(1 + growth) N`` rows (references
+and a decision flag each), filled in place. Each group owns a slice ``[b, b + cap)`` holding its
+``n`` references first. A split group is reordered into ``[left-only | split | right-only]``; each
+split reference is overwritten by its part below the plane and its part above is appended behind
+the right-only ones, so the left set is ``[b, b + nL + nS)`` and the right set follows it. The
+slice's free space is then rebalanced between the children in proportion to their sizes (the
+right set moves up). A group whose split does not fit in its slice keeps the slice for its left
+set (the old rows of its right set become the left set's free space) and writes its right set
+into a new segment with room for it plus ``growth`` ("allocate more memory for the right set +
+20 %"): one segment per level that has such groups, holding all of that level's right sets; no
+other group moves. Once the total would pass ``max_references`` times the triangle count, groups
+fall back to the plain midpoint partition. At the end the groups are gathered, in place in the
+first segment when they fit (else into one new array), so that they tile ``[0, R)``.
+``partition_peak_bytes`` is the largest total of the partition's arrays at one time, the
+caller's references included (they stay alive); ``partition_allocated_bytes`` adds up every
+array the partition allocated.
+
+**Huge rows** (``huge_straddler``, ``huge_mode``): see :func:`decide_group`.
 """
 
 from __future__ import annotations
@@ -75,7 +83,8 @@ def _box_of(lower, upper, r, out):
 
 
 @kernel
-def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, huge, shrink, flags, boxes, out):
+def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, huge, shrink, aside, flags, boxes,
+                 out):
     """Steps 1-4 for group ``[b, b + n)``; writes a row of decisions to ``out`` (``D_*`` columns):
     the action (FINAL: at most ``t_max`` references, or centroids the midpoint cannot separate;
     KEEP; SPLIT), axis, plane (doubled), the references a split adds, the right set's size after
@@ -89,7 +98,10 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
     area of the group's box is never split (``inf``: no such rule). ``shrink``: in the
     per-reference choice, a straddler whose triangle lies on one side of the plane inside its box
     (an earlier piece) takes that one piece's box instead of keeping its loose box.
-    ``boxes`` is ``(10, 6)`` float32 scratch."""
+    ``aside``: huge rows (any, not only straddlers) are instead set aside: left out of every cost
+    (pruning would lift them out of the group anyway), a huge straddler always split so that its
+    pieces follow the cells of the partition; at the end each huge row becomes a group of its own
+    (a leaf of the top tree). ``boxes`` is ``(10, 6)`` float32 scratch."""
     for k in range(N_DEC):
         out[k] = 0.0
     out[D_ACTION] = FINAL
@@ -113,8 +125,21 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
     n_dl = n_dr = n_ol = n_or = n_sl = n_sr = 0
     n_two = 0
     n_huge = 0
+    h_two = h_right = 0
     for r in range(b, b + n):
         left_side = lower[r, axis] + upper[r, axis] < plane2
+        if aside and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
+                               upper[r, 2]) > huge_area:
+            n_huge += 1
+            flags[r] = 0
+            if lower[r, axis] < p < upper[r, axis]:
+                flags[r] = 1
+                lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
+                h_two += 1 if lok and rok else 0
+                h_right += 1 if rok or not lok else 0
+            elif not left_side:
+                h_right += 1
+            continue
         if lower[r, axis] < p < upper[r, axis]:
             # a straddler: the plain partition keeps it whole on its centroid's side ...
             if left_side:
@@ -157,8 +182,9 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
             grow_box(dr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
             n_dr += 1
     n_l_keep = n_dl + n_ol
-    if n_l_keep == 0 or n_l_keep == n:  # the midpoint fell on the lower bound (adjacent floats)
-        return
+    n_main = n - (n_huge if aside else 0)
+    if n_main == 0 or (n_huge == 0 or not aside) and (n_l_keep == 0 or n_l_keep == n_main):
+        return  # the midpoint fell on the lower bound (adjacent floats), or only huge rows are left
     out[D_AXIS] = axis
     out[D_PLANE] = plane2
     out[D_HUGE] = n_huge
@@ -181,6 +207,9 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
         m_r = n_dr
         for r in range(b, b + n):
             if not (lower[r, axis] < p < upper[r, axis]):
+                continue
+            if aside and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
+                                   upper[r, 2]) > huge_area:
                 continue
             left_side = lower[r, axis] + upper[r, axis] < plane2
             f = 0
@@ -228,7 +257,8 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
     out[D_KEEP] = cost_keep
     if mode == MODE_MIXED and cost_per <= cost_all and cost_per < cost_keep:
         for r in range(b, b + n):  # the per-reference choice wins: its flags
-            if lower[r, axis] < p < upper[r, axis]:
+            if lower[r, axis] < p < upper[r, axis] and not (aside and half_area(
+                    lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2]) > huge_area):
                 lok = rok = False
                 f = 0
                 if not (huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0],
@@ -247,33 +277,44 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
                     elif shrink and (lok or rok):
                         f = 1
                 flags[r] = f
+    h = n_huge if aside else 0
     if mode == MODE_ALL or (mode == MODE_MIXED and cost_all < cost_per):
         if cost_all < cost_keep:
             out[D_ACTION] = SPLIT
-            out[D_EXTRA] = n_two
-            out[D_RIGHT] = n_dr + n_sr
+            out[D_EXTRA] = n_two + h_two
+            out[D_RIGHT] = n_dr + n_sr + h_right
             out[D_SPLIT] = cost_all
             return
     elif cost_per < cost_keep:
         out[D_ACTION] = SPLIT
-        out[D_EXTRA] = extra
-        out[D_RIGHT] = m_r
+        out[D_EXTRA] = extra + h_two
+        out[D_RIGHT] = m_r + h_right
         out[D_SPLIT] = cost_per
         out[D_SHRUNK] = n_shrunk
         return
+    out[D_SPLIT] = min(cost_all, cost_per)
+    if h > 0:  # keep the others whole, but the huge straddlers are split all the same
+        for r in range(b, b + n):
+            if flags[r] == 1 and not half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
+                                               upper[r, 2]) > huge_area:
+                flags[r] = 0
+        out[D_ACTION] = SPLIT
+        out[D_EXTRA] = h_two
+        out[D_RIGHT] = n_dr + n_or + h_right
+        return
     out[D_ACTION] = KEEP
     out[D_RIGHT] = n_dr + n_or
-    out[D_SPLIT] = min(cost_all, cost_per)
 
 
 @parallel_kernel
-def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, flags, out):
+def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, aside, flags,
+                 out):
     """``decide_group`` for every group ``(b, n, cap)`` of a level (in one segment); ``out`` gets
     one row of ``N_DEC`` decisions per group."""
     for g in prange(groups.shape[0]):
         boxes = np.empty((10, 6), np.float32)
         decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups_cb[g], t_max, mode,
-                     huge, shrink, flags, boxes, out[g])
+                     huge, shrink, aside, flags, boxes, out[g])
 
 
 @kernel
@@ -447,6 +488,26 @@ def copy_groups(lower, upper, face, src_b, n, d_lower, d_upper, d_face, dst_b):
             d_face[d + k] = face[s + k]
 
 
+@parallel_kernel
+def set_aside(lower, upper, face, gb, gn, huge, out):
+    """Move the rows of each group ``(gb[g], gn[g])`` whose box has more than ``huge`` times the half
+    area of the group's box behind the others; ``out[g]`` = how many."""
+    for g in prange(gb.shape[0]):
+        b, n = gb[g], gn[g]
+        box = np.empty(6, np.float32)
+        rows_box(lower, upper, b, b + n, box)
+        limit = huge * box_area(box)
+        j = b + n
+        i = b
+        while i < j:
+            if half_area(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2]) > limit:
+                j -= 1
+                swap_rows(lower, upper, face, i, j)
+            else:
+                i += 1
+        out[g] = b + n - j
+
+
 class Partition:
     """The result of :func:`split_partition`: the reference arrays, compact (the groups tile
     ``[0, R)``), the final groups as ``(G, 2)`` rows ``(b, n)``, and statistics."""
@@ -478,7 +539,7 @@ def _segment(rows: int, ledger: _Ledger):
 
 
 def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
-                    huge: float = np.inf, shrink: bool = False) -> Partition:
+                    huge: float = np.inf, shrink: bool = False, aside: bool = False) -> Partition:
     """Run the SAH guided split partition over ``refs`` until groups hold at most ``t_max``
     references (see the module docstring); ``mode``, ``huge`` and ``shrink`` as in
     :func:`decide_group` (``mode`` a key of ``MODES``, or True / False for per_reference / all)."""
@@ -510,7 +571,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             lo, hi, fc, fl = segs[s]
             sub = np.empty((idx.size, N_DEC), np.float64)
             decide_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
-                         np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), fl, sub)
+                         np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), bool(aside), fl, sub)
             dec[idx] = sub
         action = dec[:, D_ACTION].astype(np.int64)
         extra = dec[:, D_EXTRA].astype(np.int64)
@@ -585,7 +646,20 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         lo, hi, fc, _ = segs[s]
         copy_groups(lo, hi, fc, np.ascontiguousarray(groups[idx, 1]), np.ascontiguousarray(sizes[idx]),
                     out_lower, out_upper, out_face, np.ascontiguousarray(dst[idx]))
-    stats = {"references_after_partition": r_total, "split_steps": n_split, "plain_steps": n_keep,
+    n_aside = 0
+    if aside and huge < np.inf and len(groups):
+        # every huge row of a final group becomes a group of its own (moved behind the others)
+        gb_ = np.ascontiguousarray(dst)
+        hs = np.zeros(len(groups), np.int64)
+        set_aside(out_lower, out_upper, out_face, gb_, np.ascontiguousarray(sizes), float(huge), hs)
+        n_aside = int(hs.sum())
+        rows = []
+        for b_, n_, h_ in zip(gb_.tolist(), sizes.tolist(), hs.tolist()):
+            if n_ - h_ > 0:
+                rows.append((b_, n_ - h_))
+            rows.extend((b_ + n_ - h_ + i, 1) for i in range(h_))
+        dst, sizes = (np.array([x[k] for x in rows], np.int64) for k in (0, 1))
+    stats = {"references_after_partition": r_total, "huge_set_aside": n_aside, "split_steps": n_split, "plain_steps": n_keep,
              "partition_levels": levels, "growths": growths, "grown_rows": grown_rows,
              "reference_capacity": int(capacity), "huge_straddlers_kept": n_huge, "one_piece_shrunk": n_shrunk,
              "partition_peak_bytes": int(ledger.peak), "partition_allocated_bytes": int(ledger.allocated),
