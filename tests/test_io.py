@@ -407,7 +407,8 @@ def test_instances_transform_and_load_each_file_once(tmp_path, monkeypatch):
                          {"file": "cube.obj", "matrix": mirror}]}  # fmt: skip
     calls = []
     original = io_module._PARSERS[".obj"]
-    monkeypatch.setitem(io_module._PARSERS, ".obj", lambda data, path: calls.append(path) or original(data, path))
+    monkeypatch.setitem(io_module._PARSERS, ".obj",
+                        lambda data, path, limits: calls.append(path) or original(data, path, limits))
     mesh = load_mesh(write(tmp_path / "scene.json", json.dumps(doc)))
     check_mesh(mesh, "scene.json")
     assert len(calls) == 1
@@ -543,3 +544,307 @@ def test_ascii_dragon_loads_fast():
     assert mesh.n_triangles == 871_414
     np.testing.assert_allclose(mesh.bounds(), [[-0.1083, 0.0527, -0.0504], [0.0966, 0.1972, 0.0412]], atol=1e-4)
     assert seconds < 6, f"the ASCII dragon took {seconds:.2f} s (target < 3 s)"
+
+
+# --------------------------------------------------------------- hostile input (issue 10, 2 and 3)
+
+from bonsai_bvh.io import DEFAULT_MAX_BYTES, DEFAULT_MAX_INSTANCES, DEFAULT_MAX_TRIANGLES, MeshLimitError  # noqa: E402
+
+TRI = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+
+
+def buffer_gltf(uri: str, n_bytes: int = 36) -> dict:
+    """One triangle whose positions come from buffer 0 at ``uri``."""
+    return {"asset": {"version": "2.0"}, "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+            "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3"}],
+            "bufferViews": [{"buffer": 0, "byteLength": 36}], "buffers": [{"uri": uri, "byteLength": n_bytes}]}
+
+
+@pytest.fixture
+def folders(tmp_path):
+    """scene/ holds the files under test; a secret mesh and buffer lie beside it, outside."""
+    scene = tmp_path / "scene"
+    scene.mkdir()
+    write(tmp_path / "secret.bin", TRI.tobytes())
+    write(tmp_path / "secret.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    write(scene / "inside.bin", TRI.tobytes())
+    write(scene / "inside.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    return tmp_path, scene
+
+
+OUTSIDE_GLTF = ["../secret.bin", "%2e%2e/secret.bin", "%2E%2E%2Fsecret.bin", "sub/../../secret.bin",
+                "..%5Csecret.bin", "ABSOLUTE", "file:///etc/passwd", "http://example.com/a.bin", "link.bin"]
+
+
+@pytest.mark.parametrize("uri", OUTSIDE_GLTF)
+def test_gltf_buffers_stay_in_the_folder(folders, uri):
+    """Finding 2: a buffer uri of ../x, an absolute path, %2e%2e, a scheme or a symlink read any file."""
+    root, scene = folders
+    if uri == "ABSOLUTE":
+        uri = str(root / "secret.bin")
+    if uri == "link.bin":
+        (scene / "link.bin").symlink_to(root / "secret.bin")
+    messages = []
+    for target in ("secret.bin", "absent.bin"):  # the same error whether the outside file exists or not
+        doc = buffer_gltf(uri.replace("secret.bin", target))
+        if target == "absent.bin" and uri == "link.bin":
+            (scene / "link.bin").unlink()
+            (scene / "link.bin").symlink_to(root / "absent.bin")
+        with pytest.raises(MeshLoadError) as info:
+            load_mesh(write(scene / "a.gltf", json.dumps(doc)))
+        assert not isinstance(info.value, FileNotFoundError)
+        assert "secret" not in str(info.value) and "absent" not in str(info.value)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+    assert re.search(r"outside|absolute|'\.\.'|scheme", messages[0])
+
+
+def test_gltf_buffer_outside_with_opt_in(folders):
+    root, scene = folders
+    path = write(scene / "a.gltf", json.dumps(buffer_gltf("../secret.bin")))
+    np.testing.assert_array_equal(load_mesh(path, allow_outside=True).vertices, TRI)
+    path = write(scene / "b.gltf", json.dumps(buffer_gltf(str(root / "secret.bin"))))
+    np.testing.assert_array_equal(load_mesh(path, allow_outside=True).vertices, TRI)
+    path = write(scene / "c.gltf", json.dumps(buffer_gltf("inside.bin")))  # inside: always fine
+    np.testing.assert_array_equal(load_mesh(path).vertices, TRI)
+    with pytest.raises(FileNotFoundError, match="nothere.bin"):  # missing inside: named
+        load_mesh(write(scene / "d.gltf", json.dumps(buffer_gltf("nothere.bin"))))
+    (scene / "dir.bin").mkdir()
+    with pytest.raises(MeshLoadError, match="not a regular file"):
+        load_mesh(write(scene / "e.gltf", json.dumps(buffer_gltf("dir.bin"))))
+
+
+@pytest.mark.parametrize("ref", ["../secret.obj", "ABSOLUTE", "sub/../../secret.obj", "link.obj"])
+def test_instance_files_stay_in_the_folder(folders, ref):
+    root, scene = folders
+    if ref == "ABSOLUTE":
+        ref = str(root / "secret.obj")
+    if ref == "link.obj":
+        (scene / "link.obj").symlink_to(root / "secret.obj")
+    doc = {"instances": [{"file": "inside.obj"}, {"file": ref}]}
+    with pytest.raises(MeshLoadError, match=r"instance 1's file .*(outside|absolute|'\.\.')") as info:
+        load_mesh(write(scene / "s.json", json.dumps(doc)))
+    assert "secret" not in str(info.value)
+    assert load_mesh(scene / "s.json", allow_outside=True).n_triangles == 2
+
+
+def test_nested_instance_files_inherit_the_opt_in(folders):
+    root, scene = folders
+    (scene / "sub").mkdir()
+    write(scene / "sub" / "inner.json", json.dumps({"instances": [{"file": "../inside.obj"}]}))
+    write(scene / "outer.json", json.dumps({"instances": [{"file": "sub/inner.json"}]}))
+    with pytest.raises(MeshLoadError, match=r"outer\.json: instance 0 \(sub/inner\.json\): .*'\.\.'"):
+        load_mesh(scene / "outer.json")
+    assert load_mesh(scene / "outer.json", allow_outside=True).n_triangles == 1
+
+
+def test_gzip_bomb_is_refused_within_the_budget(tmp_path):
+    """Finding 3: a small .obj.gz decompressed without bound (2.6 MB -> 7.9 GB, raw MemoryError)."""
+    import tracemalloc
+
+    body = b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 3\n" * (8 << 20 >> 3)  # 8 MiB of text
+    path = write(tmp_path / "bomb.obj.gz", gzip.compress(body, 9))
+    assert path.stat().st_size < 100_000
+    tracemalloc.start()
+    try:
+        with pytest.raises(MeshLimitError, match=r"bomb\.obj\.gz: .*max_bytes=1,048,576.*max_bytes=\.\.\..*--max-bytes"):
+            load_mesh(path, max_bytes=1 << 20)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20  # it stopped after about the budget, not after 8 MiB
+    assert load_mesh(path, max_bytes=16 << 20).n_triangles == 1 << 20
+    plain = write(tmp_path / "big.obj", body)
+    with pytest.raises(MeshLimitError, match="max_bytes"):  # a plain file: refused from its size
+        load_mesh(plain, max_bytes=1 << 20)
+    assert DEFAULT_MAX_BYTES == 1 << 29 and DEFAULT_MAX_TRIANGLES == 1 << 25 and DEFAULT_MAX_INSTANCES == 10**6
+
+
+def test_instance_chain_is_counted_before_it_is_expanded(tmp_path):
+    """Finding 3: nine instance files of 6.7 KB reached 5.1 GB; each level now loads its files with
+    only the triangles still allowed, and the copies are counted before they are made."""
+    write(tmp_path / "level4.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    for level in range(3, -1, -1):  # level k places level k+1 100 times: level 0 is 10**8 triangles
+        nxt = f"level{level + 1}." + ("obj" if level == 3 else "json")
+        doc = {"instances": [{"file": nxt, "matrix": np.eye(4).tolist()} for _ in range(100)]}
+        write(tmp_path / f"level{level}.json", json.dumps(doc))
+    assert (tmp_path / "level0.json").stat().st_size < 13_000
+    with pytest.raises(MeshLimitError, match=r"level0\.json: the instances up to instance 33 would expand to "
+                                             r"34,000,000 triangles, more than max_triangles=33,554,432"):
+        load_mesh(tmp_path / "level0.json")  # level1 (10**6) is built once, its 34th copy is refused
+    with pytest.raises(MeshLimitError, match=r"level0\.json: instance 0 \(level1\.json\): instance 0 \(level2\.json\): "
+                                             r"the instances up to instance 50 .* max_triangles=5,000"):
+        load_mesh(tmp_path / "level0.json", max_triangles=5000)  # refused two files down, the chain named
+    assert load_mesh(tmp_path / "level2.json").n_triangles == 10_000
+    with pytest.raises(MeshLimitError, match="max_instances=99"):
+        load_mesh(tmp_path / "level3.json", max_instances=99)
+
+
+def test_instance_nesting_depth_is_bounded(tmp_path):
+    write(tmp_path / "m.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    previous = "m.obj"
+    for level in range(10):
+        write(tmp_path / f"n{level}.json", json.dumps({"instances": [{"file": previous}]}))
+        previous = f"n{level}.json"
+    assert load_mesh(tmp_path / "n7.json").n_triangles == 1  # 8 instance files deep
+    with pytest.raises(MeshLoadError, match="nest more than 8 deep"):
+        load_mesh(tmp_path / "n9.json")
+
+
+def dag_gltf(depth: int, fanout: int = 10, move: bool = False) -> dict:
+    """Each node's ``fanout`` children are all the next node; the last node holds one triangle."""
+    nodes = [{"children": [i + 1] * fanout} for i in range(depth)] + [{"mesh": 0}]
+    if move:
+        nodes[1]["translation"] = [5, 0, 0]
+    blob = base64.b64encode(TRI.tobytes()).decode()
+    return {"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "nodes": nodes,
+            "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+            "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3"}],
+            "bufferViews": [{"buffer": 0, "byteLength": 36}],
+            "buffers": [{"uri": "data:application/octet-stream;base64," + blob, "byteLength": 36}]}
+
+
+def test_gltf_node_graph_is_counted_before_it_is_walked(tmp_path):
+    """Finding 3: a 672-byte node graph (10 children, all the next node, depth 6) loaded 10**6
+    triangles in 81 s; the placements and triangles are now counted through the graph first."""
+    path = write(tmp_path / "dag.gltf", json.dumps(dag_gltf(6)))
+    assert path.stat().st_size < 700
+    with pytest.raises(MeshLimitError, match=r"places meshes 1,111,111 times, more than max_instances=1,000,000"):
+        load_mesh(path)
+    with pytest.raises(MeshLimitError, match="1,000,000 triangles, more than max_triangles=999,999"):
+        load_mesh(path, max_instances=2_000_000, max_triangles=999_999)
+    mesh = load_mesh(write(tmp_path / "dag3.gltf", json.dumps(dag_gltf(3, move=True))))
+    assert mesh.n_triangles == 1000
+    np.testing.assert_array_equal(soup(mesh), np.broadcast_to(TRI + [5, 0, 0], (1000, 3, 3)))
+    doc = dag_gltf(2)
+    doc["nodes"][2]["children"] = [0]  # a cycle
+    with pytest.raises(MeshLoadError, match="cycle through node 0"):
+        load_mesh(write(tmp_path / "cycle.gltf", json.dumps(doc)))
+
+
+def test_gltf_shared_nodes_give_the_tree_result(tmp_path):
+    """A node listed under two parents is placed once per path, in depth-first order, exactly
+    as if the graph were written out as a tree."""
+    dag = dag_gltf(2, fanout=2)
+    dag["nodes"][0]["children"] = [1, 2]
+    dag["nodes"][1] = {"children": [2], "translation": [0, 0, 7], "scale": [-1, 1, 1]}  # mirrors
+    tree = dag_gltf(2, fanout=1)
+    tree["nodes"] = [{"children": [1, 3]}, {"children": [2], "translation": [0, 0, 7], "scale": [-1, 1, 1]},
+                     {"mesh": 0}, {"mesh": 0}]
+    a = load_mesh(write(tmp_path / "dag.gltf", json.dumps(dag)))
+    b = load_mesh(write(tmp_path / "tree.gltf", json.dumps(tree)))
+    np.testing.assert_array_equal(soup(a), soup(b))
+    np.testing.assert_allclose(soup(a)[0], (TRI * [-1, 1, 1] + [0, 0, 7])[::-1])  # winding reversed
+
+
+def test_gltf_accessor_and_json_sizes_are_bounded(tmp_path):
+    doc = dag_gltf(0)
+    doc["accessors"][0] = {"componentType": 5126, "count": 1 << 40, "type": "MAT4"}  # zero-filled, 64 TiB
+    doc["meshes"][0]["primitives"][0]["indices"] = 1
+    doc["accessors"].append({"bufferView": 0, "componentType": 5121, "count": 3, "type": "SCALAR"})
+    with pytest.raises(MeshLimitError, match="accessor 0 .*max_bytes"):
+        load_mesh(write(tmp_path / "zeros.gltf", json.dumps(doc)))
+    big = json.dumps(dag_gltf(1)) + " " * (1 << 16)
+    with pytest.raises(MeshLimitError, match="bytes of JSON, more than max_bytes / 16 = 65,536"):
+        load_mesh(write(tmp_path / "big.gltf", big), max_bytes=1 << 20)
+
+
+def test_gltf_sparse_indices_must_be_unsigned(tmp_path):
+    """Finding 8: a signed sparse index type let -1 overwrite the last vertex."""
+    values = np.array([[9, 9, 9]], np.float32).tobytes()
+    for kind, ok in ((5120, False), (5122, False), (5121, True), (5123, True)):
+        index = np.array([2], np.dtype("<" + {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2"}[kind])).tobytes()
+        blob = TRI.tobytes() + index.ljust(4, b"\x00") + values
+        doc = dag_gltf(0)
+        doc["buffers"][0] = {"uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode(),
+                             "byteLength": len(blob)}
+        doc["bufferViews"] = [{"buffer": 0, "byteLength": 36}, {"buffer": 0, "byteOffset": 36, "byteLength": 4},
+                              {"buffer": 0, "byteOffset": 40, "byteLength": 12}]
+        doc["accessors"][0]["sparse"] = {"count": 1, "indices": {"bufferView": 1, "componentType": kind},
+                                         "values": {"bufferView": 2}}
+        path = write(tmp_path / f"sparse{kind}.gltf", json.dumps(doc))
+        if ok:
+            np.testing.assert_array_equal(load_mesh(path).vertices[2], [9, 9, 9])
+        else:
+            with pytest.raises(MeshLoadError, match=f"sparse indices have componentType {kind}.*unsigned"):
+                load_mesh(path)
+
+
+def test_triangle_limit_in_every_format(tmp_path):
+    data = {"m.obj": OBJ_TEXT.encode(), "m.ply": cube_ply("binary_little_endian"), "m.stl": cube_stl_binary(),
+            "a.stl": cube_stl_ascii().encode(), "m.off": OFF_TEXT.encode(), "m.glb": glb_bytes(*gltf_document())}
+    for name, content in data.items():
+        path = write(tmp_path / name, content)
+        n = load_mesh(path).n_triangles
+        assert load_mesh(path, max_triangles=n).n_triangles == n
+        with pytest.raises(MeshLimitError, match=f"max_triangles={n - 1}"):
+            load_mesh(path, max_triangles=n - 1)
+    for bad in (0, -1, 1.5, True, "10"):
+        with pytest.raises(ValueError, match="must be a positive integer"):
+            load_mesh(tmp_path / "m.obj", max_triangles=bad)
+
+
+def test_memory_error_becomes_a_mesh_limit_error(tmp_path, monkeypatch):
+    import bonsai_bvh.io as io_module
+
+    def exhausted(data, path, limits):
+        raise MemoryError
+
+    monkeypatch.setitem(io_module._PARSERS, ".obj", exhausted)
+    with pytest.raises(MeshLimitError, match=r"m\.obj: not enough memory"):
+        load_mesh(write(tmp_path / "m.obj", OBJ_TEXT))
+
+
+def naive_obj(text: str) -> tuple[np.ndarray, np.ndarray]:
+    """A line-by-line reference reader for the OBJ subset that random_obj writes."""
+    vs, fs = [], []
+    for line in text.replace("\\\n", " ").split("\n"):
+        line = line.split("#")[0].replace("\t", " ").strip(" \r")
+        if line.startswith("v "):
+            vs.append([float(x) for x in line[2:].split()[:3]])
+        elif line.startswith("f "):
+            ids = [int(c.split("/")[0]) for c in line[2:].split()]
+            ids = [i - 1 if i > 0 else len(vs) + i for i in ids]
+            fs += [[ids[0], ids[k], ids[k + 1]] for k in range(1, len(ids) - 1)]
+    return np.array(vs, np.float32).reshape(-1, 3), np.array(fs, np.int64).reshape(-1, 3)
+
+
+def random_obj(rng, n: int, interleave: bool) -> str:
+    lines, count = [], 0
+    for k in range(n):
+        pad = rng.choice(["", " ", "\t", "  \t"])
+        if count < 3 or rng.random() < (0.5 if interleave else 0.0) or (not interleave and k < n // 2):
+            lines.append(f"{pad}v {rng.integers(-9, 9)} {rng.random():.3f}\t{rng.integers(9)}" +
+                         rng.choice(["", " 1.0", " # c"]))
+            count += 1
+        else:
+            m = int(rng.integers(3, 6))
+            ids = [int(rng.integers(1, count + 1)) if rng.random() < 0.7 else -int(rng.integers(1, count + 1))
+                   for _ in range(m)]
+            form = rng.choice(["{}", "{}/1", "{}//2", "{}/1/2"])
+            lines.append(f"{pad}f " + " ".join(form.format(i) for i in ids) + rng.choice(["", "\r", " #x"]))
+        lines += [rng.choice(["", "# note", "vt 0 0", "vn 0 0 1", "   ", "g x", "s off"])] * int(rng.random() < 0.3)
+    return "\n".join(lines) + rng.choice(["", "\n"])
+
+
+@pytest.mark.parametrize("interleave", [False, True], ids=["runs", "interleaved"])
+def test_obj_scanner_matches_a_line_by_line_reader(tmp_path, interleave):
+    """The OBJ reader scans lines with arrays (few slices when records come in runs, a mask when
+    they alternate); both paths agree with a naive reader on random formatting."""
+    rng = np.random.default_rng(11 + interleave)
+    for trial in range(6):
+        text = random_obj(rng, 400 if trial else 40_000, interleave)
+        mesh = load_mesh(write(tmp_path / "r.obj", text))
+        v, f = naive_obj(text)
+        np.testing.assert_array_equal(mesh.vertices, v)
+        np.testing.assert_array_equal(mesh.faces, f)
+
+
+def test_off_blank_lines_and_comments_between_rows(tmp_path):
+    text = "OFF\n\n# c\n4 2 0\n0 0 0 # a\n\n  1 0 0\n\t0 1 0\n# x\n1 1 0\n3 0 1 2\n\n   4 0 1 3 2 # quad\n"
+    mesh = load_mesh(write(tmp_path / "b.off", text))
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [0, 1, 3], [0, 3, 2]])
+    rows = "".join(f"3 {i} {i + 1} {i + 2}\n" if i % 2 else f"\n  3 {i} {i + 1} {i + 2} # c\n" for i in range(500))
+    text = "OFF\n502 500 0\n" + "".join(f"{i} {i % 7} 0\n" for i in range(502)) + rows
+    mesh = load_mesh(write(tmp_path / "c.off", text))
+    np.testing.assert_array_equal(mesh.faces, np.arange(500)[:, None] + np.arange(3))

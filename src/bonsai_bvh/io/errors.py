@@ -1,10 +1,10 @@
-"""The exception raised when a mesh file exists but cannot be turned into a :class:`~bonsai_bvh.mesh.Mesh`."""
+"""The exceptions raised when a mesh file exists but cannot be turned into a :class:`~bonsai_bvh.mesh.Mesh`."""
 
 from __future__ import annotations
 
 import os
 
-__all__ = ["MeshLoadError"]
+__all__ = ["MeshLoadError", "MeshLimitError"]
 
 
 class MeshLoadError(ValueError):
@@ -35,3 +35,14 @@ class MeshLoadError(ValueError):
 
     def __reduce__(self):  # keep pickling (e.g. across processes) working with two arguments
         return (type(self), (self.path, self.reason))
+
+
+class MeshLimitError(MeshLoadError):
+    """A mesh file would expand past one of ``load_mesh``'s limits.
+
+    Raised before the expansion happens: the bytes read (after decompression) would pass
+    ``max_bytes``, the triangles ``max_triangles``, or the mesh placements (glTF nodes, instance
+    entries) ``max_instances``. The message names the limit and the keyword that raises it;
+    ``MemoryError`` while loading is reported as this error too. A :class:`MeshLoadError`, so a
+    ``ValueError``.
+    """

@@ -5,18 +5,23 @@ Format::
     {"instances": [{"file": "crytek_sponza.ply.gz", "matrix": [[1,0,0,0], [0,1,0,0], [0,0,1,0], [0,0,0,1]]},
                    {"file": "dragon_vrip.ply.gz",   "matrix": [[...], [...], [...], [...]]}]}
 
-``file`` is relative to the JSON file's folder (any format ``load_mesh`` reads, including other
-instance files); ``matrix`` is row-major and optional (identity), applied as
-``world = M @ [x, y, z, 1]`` (a projective last row is honoured by dividing by ``w``). The
-instances are concatenated in order with their face indices offset. Each distinct file is loaded
-once however many instances use it. Where a matrix mirrors (negative determinant) the triangle
-winding is reversed so that orientation is kept. Other keys in the JSON are ignored.
+``file`` is a relative path inside the JSON file's folder (any format ``load_mesh`` reads,
+including other instance files, nested at most 8 deep; ``load_mesh(..., allow_outside=True)``
+also reads absolute paths and paths through ``..``); ``matrix`` is row-major and optional
+(identity), applied as ``world = M @ [x, y, z, 1]`` (a projective last row is honoured by dividing
+by ``w``). The instances are concatenated in order with their face indices offset. Each distinct
+file is loaded once however many instances use it. Where a matrix mirrors (negative determinant)
+the triangle winding is reversed so that orientation is kept. Other keys in the JSON are ignored.
+
+Limits: the entries count against ``max_instances``; every placed file's triangles count
+against ``max_triangles`` before its copy is made, and a file placed by this one is loaded with
+only the triangles still allowed, so a chain of files that multiply each other stops at the
+limit, not at the memory's end.
 """
 
 from __future__ import annotations
 
 import contextvars
-import errno
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -25,7 +30,8 @@ import numpy as np
 
 from ..mesh import Mesh
 from ._common import FormatError
-from .errors import MeshLoadError
+from ._limits import Limits, place, resolve_reference
+from .errors import MeshLimitError, MeshLoadError
 
 __all__ = ["parse_instances"]
 
@@ -48,7 +54,7 @@ def _matrix(raw, where: str) -> np.ndarray:
 
 
 def parse_instances(
-    data: bytes, path: Path, load: Callable[[Path], Mesh]
+    data: bytes, path: Path, load: Callable[[Path, Limits], Mesh], limits: Limits | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Parse a scene-instance JSON file and assemble its instances.
 
@@ -59,7 +65,9 @@ def parse_instances(
     path : Path
         The JSON file's path; instance files are resolved relative to its folder.
     load : callable
-        ``load(path) -> Mesh`` for the instance files (``bonsai_bvh.io.load_mesh``).
+        ``load(path, limits) -> Mesh`` for the instance files (``bonsai_bvh.io._load``).
+    limits : Limits, optional
+        The call's limits (default: ``load_mesh``'s defaults).
 
     Returns
     -------
@@ -70,12 +78,16 @@ def parse_instances(
     Raises
     ------
     FormatError
-        On invalid JSON, a bad matrix, or a file that includes itself.
+        On invalid JSON, a bad matrix, a file that includes itself, a file outside the folder;
+        ``LimitExceeded`` (a FormatError) when a limit would be passed.
     FileNotFoundError
-        If an instance file does not exist (the message names it and this JSON file).
+        If an instance file inside the folder does not exist (the message names it and this JSON file).
     MeshLoadError
-        If an instance file cannot be loaded (the message names both files).
+        If an instance file cannot be loaded (the message names both files); ``MeshLimitError``
+        when it passes a limit.
     """
+    limits = limits or Limits()
+    limits.check_json(len(data), "the instance file")
     try:
         doc = json.loads(data.decode("utf-8-sig"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -83,44 +95,43 @@ def parse_instances(
     instances = doc.get("instances") if isinstance(doc, dict) else None
     if not isinstance(instances, list):
         raise FormatError("expected a JSON object with an 'instances' list")
+    limits.check_instances(len(instances), "the instance file")
     me = path.resolve()
     active = _ACTIVE.get()
     if me in active:
         raise FormatError("the instance file includes itself (directly or through other files)")
     token = _ACTIVE.set(active + (me,))
     try:
-        return _assemble(instances, path, load)
+        return _assemble(instances, path, load, limits)
     finally:
         _ACTIVE.reset(token)
 
 
-def _assemble(instances: list, path: Path, load: Callable[[Path], Mesh]) -> tuple[np.ndarray, np.ndarray]:
+def _assemble(instances: list, path: Path, load, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
     meshes: dict[Path, Mesh] = {}
-    vertices, faces, offset = [], [], 0
+    placed: list[tuple[Path, np.ndarray]] = []
+    total = 0
     for i, inst in enumerate(instances):
         where = f"instance {i}"
         if not isinstance(inst, dict) or not isinstance(inst.get("file"), str):
             raise FormatError(f"{where} has no 'file' string")
         matrix = _matrix(inst.get("matrix"), where)
-        file = (path.parent / inst["file"]).resolve()
+        file = resolve_reference(inst["file"], path, f"{where}'s file", limits, uri=False)
         if file not in meshes:
-            if not file.is_file():
-                raise FileNotFoundError(errno.ENOENT, f"{path}: {where} refers to a missing file", str(file))
             try:
-                meshes[file] = load(file)
+                meshes[file] = load(file, limits.child(limits.max_triangles - total))
+            except MeshLimitError as exc:
+                raise MeshLimitError(path, f"{where} ({inst['file']}): {exc.reason}") from None
             except MeshLoadError as exc:
                 raise MeshLoadError(path, f"{where} ({inst['file']}): {exc}") from exc
-        mesh = meshes[file]
-        v = mesh.vertices.astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
-        if not np.array_equal(matrix[3], [0.0, 0.0, 0.0, 1.0]):
-            w = mesh.vertices.astype(np.float64) @ matrix[3, :3] + matrix[3, 3]
-            if not (np.abs(w) > 0).all():
-                raise FormatError(f"{where}: the matrix sends a vertex to infinity (w = 0)")
-            v /= w[:, None]
-        tri = mesh.faces[:, ::-1] if np.linalg.det(matrix[:3, :3]) < 0 else mesh.faces
-        vertices.append(v)
-        faces.append(tri.astype(np.int64) + offset)
-        offset += v.shape[0]
-    if not vertices:
+        total += meshes[file].n_triangles
+        limits.check_triangles(total, f"the instances up to {where}")
+        placed.append((file, matrix))
+    if not placed:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return np.concatenate(vertices), np.concatenate(faces)
+    code = {f: i for i, f in enumerate(meshes)}
+    parts = [(mesh.vertices, mesh.faces) for mesh in meshes.values()]
+    try:
+        return place(parts, np.array([code[f] for f, _ in placed], np.int64), np.stack([m for _, m in placed]))
+    except FormatError as exc:  # "placement k" is instance k here
+        raise FormatError(str(exc).replace("placement", "instance", 1)) from None

@@ -6,12 +6,14 @@ element. Every other element and property, list properties included, is skipped 
 
 Speed: binary elements are read with one ``np.frombuffer`` over a structured dtype when their
 list properties have a constant length (e.g. all triangles); ASCII elements are parsed with one
-C-level number pass per element. Only elements whose list lengths vary walk the rows in Python.
+C-level number pass per element. Only elements whose list lengths vary walk the rows in Python,
+keeping row offsets in compact ``array('q')`` buffers (8 bytes a row, not a Python object each).
 """
 
 from __future__ import annotations
 
 import struct
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +31,7 @@ _TYPES = {
 }  # fmt: skip
 _FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 _INDEX_NAMES = ("vertex_indices", "vertex_index")
+_MAX_HEADER = 1 << 20  # a PLY header is a few hundred bytes; this bounds its lines' Python strings
 
 
 @dataclass
@@ -58,8 +61,10 @@ def _parse_header(data: bytes) -> tuple[str, list[_Element], int]:
     first = data[:5]
     if not (first.startswith(b"ply\n") or first.startswith(b"ply\r\n")):
         raise FormatError("not a PLY file (it does not start with 'ply')")
-    end = data.find(b"end_header")
+    end = data.find(b"end_header", 0, _MAX_HEADER)
     if end < 0:
+        if len(data) > _MAX_HEADER and data.find(b"end_header") >= 0:
+            raise FormatError(f"the header is longer than {_MAX_HEADER >> 20} MiB")
         raise FormatError("the header has no 'end_header' line")
     newline = data.find(b"\n", end)
     body_start = len(data) if newline < 0 else newline + 1
@@ -180,8 +185,8 @@ def _binary_element_rows(body, buf, pos, elem, props, order):
                 reader = lambda at, _u=unpack: _u(body, at)[0]  # noqa: E731
             layout.append(("l", cs, reader, p.dtype.itemsize))
     n, size = elem.count, len(body)
-    starts = [[] for _ in props]
-    counts = [[] for _ in props]
+    starts = [array("q") for _ in props]
+    counts = [array("q") for _ in props]
     for row in range(n):
         for j, (kind, cs, reader, isz) in enumerate(layout):
             if kind == "s":
@@ -292,11 +297,11 @@ def _ascii_columns(table: np.ndarray, props: list[_Property], c0: list[int]) -> 
 def _ascii_rows(rest: bytes, elem: _Element, t: int):
     """General ASCII path: parse the rest of the body and walk the rows (list lengths vary)."""
     values = parse_numbers(rest, np.float64, f"{elem.name} rows")
-    seq = values.tolist()
+    seq = memoryview(values)  # Python floats on access, without a list of them all
     size = len(seq)
     props = elem.props
-    starts = [[] for _ in props]
-    counts = [[] for _ in props]
+    starts = [array("q") for _ in props]
+    counts = [array("q") for _ in props]
     pos = 0
     for row in range(elem.count):
         for j, p in enumerate(props):
@@ -329,7 +334,7 @@ def _ascii_rows(rest: bytes, elem: _Element, t: int):
 # ---------------------------------------------------------------------------------- entry
 
 
-def parse_ply(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
+def parse_ply(data: bytes, path: Path, limits=None) -> tuple[np.ndarray, np.ndarray]:
     """Parse the bytes of a PLY file.
 
     Parameters
@@ -338,6 +343,8 @@ def parse_ply(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
         The whole (decompressed) file.
     path : Path
         The file's path (unused except by callers for messages).
+    limits : Limits, optional
+        The triangles are checked against ``limits.max_triangles`` before they are built.
 
     Returns
     -------
@@ -377,4 +384,4 @@ def parse_ply(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
     if face is None or not face.count:
         return vertices, np.zeros((0, 3), np.int64)
     lists: _ListColumn = columns["face"][index_name]
-    return vertices, fan_triangulate(lists.counts, lists.flat.astype(np.int64))
+    return vertices, fan_triangulate(lists.counts, lists.flat.astype(np.int64), limits)

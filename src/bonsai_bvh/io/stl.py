@@ -61,7 +61,7 @@ def _parse_ascii(data: bytes) -> tuple[np.ndarray, np.ndarray | None]:
     return corners, counts
 
 
-def parse_stl(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
+def parse_stl(data: bytes, path: Path, limits=None) -> tuple[np.ndarray, np.ndarray]:
     """Parse the bytes of a binary or ASCII STL file.
 
     Parameters
@@ -70,6 +70,8 @@ def parse_stl(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
         The whole (decompressed) file.
     path : Path
         The file's path (unused; for the common parser signature).
+    limits : Limits, optional
+        The triangles are checked against ``limits.max_triangles`` before they are read.
 
     Returns
     -------
@@ -83,14 +85,19 @@ def parse_stl(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
         On a truncated binary file or unparsable ASCII content.
     """
     n = _binary_count(data)
-    looks_ascii = data.lstrip()[:5].lower() == b"solid"
+    looks_ascii = data[:1024].lstrip()[:5].lower() == b"solid"
     if n is not None:
         expected = 84 + 50 * n
         if len(data) == expected or (len(data) > expected and not looks_ascii):
+            if limits is not None:
+                limits.check_triangles(n, "the binary STL")
             vertices, corner_ids = weld_vertices(_parse_binary(data, n))
             return vertices, corner_ids.reshape(-1, 3)
     if looks_ascii:
         corners, counts = _parse_ascii(data)
+        if limits is not None:
+            limits.check_triangles(corners.shape[0] // 3 if counts is None else int(np.maximum(counts - 2, 0).sum()),
+                                   "the ASCII STL")
         with np.errstate(over="ignore"):  # out-of-range values become inf and are reported later
             vertices, corner_ids = weld_vertices(corners.astype(np.float32))
         if counts is None:
@@ -98,5 +105,7 @@ def parse_stl(data: bytes, path: Path) -> tuple[np.ndarray, np.ndarray]:
         return vertices, fan_triangulate(counts, corner_ids)
     if n is None:
         raise FormatError(f"too short for a binary STL ({len(data)} bytes, need at least 84)")
+    if limits is not None and 84 + 50 * n <= len(data):
+        limits.check_triangles(n, "the binary STL")
     vertices, corner_ids = weld_vertices(_parse_binary(data, n))  # raises if truncated
     return vertices, corner_ids.reshape(-1, 3)
