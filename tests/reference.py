@@ -1,140 +1,192 @@
-"""Naive references the library is tested against (numpy only, no BVH, no Numba).
+"""References the library is tested against, and the assertions that use them.
 
-``brute_force_closest`` tests every ray against every triangle with an independent numpy
-transcription of the watertight test (Woop, Benthin, Wald 2013), in the same float32 operation
-order as the kernel, so the expected ``t`` and ``face`` are bit-for-bit those a correct BVH
-traversal must return (ties in ``t`` go to the smallest face id). ``moller_trumbore`` is a float64
-cross-check of a different algorithm, for rays far from edges. ``sah_reference`` recomputes the
-SAH cost from first principles by walking the tree.
+Two references answer two different questions:
+
+* **Is the answer right?** :func:`float64_hits` decides ray-triangle hits on its own formulation:
+  float64 signed volumes (Pluecker tests) of the ray against each edge, and ``t`` from the plane
+  equation, with no shear, no watertight rule and no BVH. It classifies every (ray, triangle) pair
+  as a clear hit, a clear miss or too close to an edge to tell at float32 precision, and knows how
+  far off a float32 ``t`` may be. :func:`check_hits_float64` and :func:`check_any_float64` hold a
+  BVH's results against it: the face returned is hit, at a ``t`` within tolerance, inside the
+  interval, and no clearly nearer face was missed.
+* **Does the BVH lose anything?** :func:`brute_force_closest` runs the library's own per-triangle
+  test (``traversal/triangle.py``) on every triangle, with no tree. A traversal that culls
+  correctly returns exactly these results, bit for bit (``t``, face, ``u``, ``v``; ties in ``t``
+  to the smallest face id), for every builder and width. This is an oracle for the traversal
+  only; the triangle test itself is checked by the float64 reference.
+
+``sah_reference`` recomputes the SAH cost from first principles by walking the tree, and
+``moller_trumbore`` is a float64 cross-check of a third algorithm.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
-f32 = np.float32
+from bonsai_bvh.traversal.triangle import leaf_triangles, ray_setup, watertight
 
-
-def _setup(d):
-    dx, dy, dz = (f32(c) for c in d)
-    ad = np.abs(np.array([dx, dy, dz], np.float32))
-    kz = 0
-    if ad[1] > ad[0]:
-        kz = 1
-        if ad[2] > ad[1]:
-            kz = 2
-    elif ad[2] > ad[0]:
-        kz = 2
-    kx = (kz + 1) % 3
-    ky = (kx + 1) % 3
-    dv = np.array([dx, dy, dz], np.float32)
-    if dv[kz] < 0:
-        kx, ky = ky, kx
-    sx = f32(dv[kx] / dv[kz])
-    sy = f32(dv[ky] / dv[kz])
-    sz = f32(f32(1.0) / dv[kz])
-    return kx, ky, kz, sx, sy, sz
+# ---------------------------------------------------------------- the traversal oracle
 
 
-def watertight_all(tri, o, d, t_min, t_max):
-    """Watertight test of one ray against all triangles ``tri (F, 3, 3) float32``.
+@njit(parallel=True, cache=False)
+def _exhaustive(tri, org, dirs, t_min, t_max, any_hit, out_t, out_f, out_u, out_v):
+    n = org.shape[0]
+    for i in prange(n):
+        ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+        best_t = np.float32(np.inf)
+        best_f = -1
+        best_u = np.float32(0.0)
+        best_v = np.float32(0.0)
+        for r in range(tri.shape[0]):
+            hit, t, u, v = watertight(tri, r, org[i, 0], org[i, 1], org[i, 2], kx, ky, kz, sx, sy, sz,
+                                      t_min[i], t_max[i])
+            if hit and (best_f < 0 or t < best_t):
+                best_t, best_f, best_u, best_v = t, r, u, v
+                if any_hit:
+                    break
+        out_t[i] = best_t
+        out_f[i] = best_f
+        out_u[i] = best_u
+        out_v[i] = best_v
 
-    Returns ``(hit (F,) bool, t (F,) float32, u, v)``.
-    """
-    kx, ky, kz, sx, sy, sz = _setup(d)
-    o = o.astype(np.float32)
-    A = tri[:, 0, :] - o
-    B = tri[:, 1, :] - o
-    C = tri[:, 2, :] - o
-    akz, bkz, ckz = A[:, kz], B[:, kz], C[:, kz]
-    ax = A[:, kx] - sx * akz
-    ay = A[:, ky] - sy * akz
-    bx = B[:, kx] - sx * bkz
-    by = B[:, ky] - sy * bkz
-    cx = C[:, kx] - sx * ckz
-    cy = C[:, ky] - sy * ckz
-    u = cx * by - cy * bx
-    v = ax * cy - ay * cx
-    w = bx * ay - by * ax
-    z = (u == 0) | (v == 0) | (w == 0)
-    if z.any():
-        d64 = lambda p, q, r, s: (p.astype(np.float64) * q.astype(np.float64)
-                                  - r.astype(np.float64) * s.astype(np.float64)).astype(np.float32)
-        u[z] = d64(cx[z], by[z], cy[z], bx[z])
-        v[z] = d64(ax[z], cy[z], ay[z], cx[z])
-        w[z] = d64(bx[z], ay[z], by[z], ax[z])
-    ok = ~(((u < 0) | (v < 0) | (w < 0)) & ((u > 0) | (v > 0) | (w > 0)))
-    det = u + v + w
-    ok &= det != 0
-    ts = u * (sz * akz) + v * (sz * bkz) + w * (sz * ckz)
-    with np.errstate(invalid="ignore", over="ignore"):
-        lo = f32(t_min) * det
-        hi = f32(t_max) * det
-        pos = det > 0
-        ok &= np.where(pos, ~((ts < lo) | (ts > hi)), ~((ts > lo) | (ts < hi)))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rcp = f32(1.0) / det
-        t = ts * rcp
-        uu = v * rcp
-        vv = w * rcp
-    ok &= (t >= f32(t_min)) & (t <= f32(t_max))
-    if t_min >= 0:
-        ok &= ~np.signbit(t)  # -0.0: a hit behind the origin rounded to zero
-    return ok, t, uu, vv
+
+def _bounds(x, n, default):
+    x = np.asarray(default if x is None else x, np.float32)
+    return np.ascontiguousarray(np.broadcast_to(x, (n,)), np.float32)
 
 
 def brute_force_closest(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
-    """Closest hit of every ray by testing every triangle. Returns ``(t, face, u, v)`` arrays."""
-    tri = np.ascontiguousarray(vertices[faces], dtype=np.float32)
-    n = len(origins)
-    t_min = np.broadcast_to(np.asarray(t_min, np.float32), (n,))
-    t_max = np.broadcast_to(np.asarray(t_max, np.float32), (n,))
-    out_t = np.full(n, np.inf, np.float32)
-    out_f = np.full(n, -1, np.int32)
-    out_u = np.zeros(n, np.float32)
-    out_v = np.zeros(n, np.float32)
-    for i in range(n):
-        ok, t, u, v = watertight_all(tri, origins[i], directions[i], t_min[i], t_max[i])
-        if ok.any():
-            cand = np.flatnonzero(ok)
-            tc = t[cand]
-            best = cand[tc == tc.min()].min()  # smallest t, then smallest face id
-            out_t[i], out_f[i], out_u[i], out_v[i] = t[best], best, u[best], v[best]
-    return out_t, out_f, out_u, out_v
+    """Closest hit of every ray by the library's triangle test on every triangle (no tree).
 
-
-def assert_hits_match(hits, ref, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, exact=True):
-    """Compare BVH hits with ``brute_force_closest``'s ``ref = (t, face, u, v)``.
-
-    ``exact``: face, t, u, v bit-for-bit equal. Otherwise (for coplanar stacks of triangles hit at
-    grazing angles, where several faces' hits lie within float error of each other, so the visiting
-    order may pick another) hit/miss must agree everywhere, and where the face differs the face
-    returned must itself be hit, at the ``t`` returned, within 1e-5 of the scene size of the best.
+    Returns ``(t, face, u, v)``: ``t (n,) float32`` (inf for a miss), ``face (n,) int32`` (-1),
+    ``u, v (n,) float32`` (0 for a miss). Ties in ``t`` go to the smallest face id.
     """
-    rt, rf = ref[0], ref[1]
-    if exact:
-        np.testing.assert_array_equal(hits.face, rf)
-        np.testing.assert_array_equal(hits.t, rt)
-        np.testing.assert_array_equal(hits.u, ref[2])
-        np.testing.assert_array_equal(hits.v, ref[3])
-        return
-    np.testing.assert_array_equal(hits.face >= 0, rf >= 0)
-    scale = float(np.abs(vertices).max()) + float(np.abs(origins).max())
-    tri = np.ascontiguousarray(vertices[faces], dtype=np.float32)
-    for i in np.flatnonzero(hits.face != rf):
-        ok, t, _, _ = watertight_all(tri[hits.face[i]:hits.face[i] + 1], origins[i], directions[i],
-                                     np.float32(np.broadcast_to(t_min, len(origins))[i]),
-                                     np.float32(np.broadcast_to(t_max, len(origins))[i]))
-        assert ok[0] and t[0] == hits.t[i], f"ray {i}: face {hits.face[i]} is not hit at t={hits.t[i]}"
-        dn = float(np.linalg.norm(directions[i]))
-        assert abs(float(hits.t[i]) - float(rt[i])) * dn <= 1e-5 * scale, (
-            f"ray {i}: t={hits.t[i]} (face {hits.face[i]}) against the best t={rt[i]} (face {rf[i]})")
+    v = np.ascontiguousarray(vertices, np.float32)
+    f = np.ascontiguousarray(faces, np.int32)
+    tri = leaf_triangles(v, f, np.arange(len(f), dtype=np.int32))
+    o = np.ascontiguousarray(origins, np.float32)
+    d = np.ascontiguousarray(directions, np.float32)
+    n = len(o)
+    out = (np.empty(n, np.float32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
+    _exhaustive(tri, o, d, _bounds(t_min, n, 0.0), _bounds(t_max, n, np.inf), False, *out)
+    return out
 
 
 def brute_force_any(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
-    """Whether each ray hits any triangle in ``[t_min, t_max]``."""
-    t, f, _, _ = brute_force_closest(vertices, faces, origins, directions, t_min, t_max)
-    return f >= 0
+    """Whether each ray hits any triangle in ``[t_min, t_max]`` (library test, no tree)."""
+    return brute_force_closest(vertices, faces, origins, directions, t_min, t_max)[1] >= 0
+
+
+def assert_hits_match(hits, ref, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, exact=True):
+    """The BVH's ``hits`` equal the oracle's ``ref = (t, face, u, v)`` bit for bit, and are right
+    by the float64 reference. (``exact`` is kept for old call sites and must be True: a correct
+    traversal never differs from the oracle.)"""
+    assert exact, "hits are compared exactly"
+    np.testing.assert_array_equal(hits.face, ref[1])
+    np.testing.assert_array_equal(hits.t, ref[0])
+    np.testing.assert_array_equal(hits.u, ref[2])
+    np.testing.assert_array_equal(hits.v, ref[3])
+    check_hits_float64(hits, vertices, faces, origins, directions, t_min, t_max)
+
+
+# ---------------------------------------------------------------- the independent float64 reference
+
+EDGE_TOL = 2e-5
+"""Relative distance from an edge (signed volume over |d| |a_j| |a_k|) under which float32 input
+cannot tell a hit from a miss; such pairs may go either way."""
+T_TOL = 2e-5
+"""Tolerance of a float32 ``t``, relative to the triangle's largest distance from the origin in
+units of the direction's length."""
+
+
+class Float64Hits:
+    """float64 classification of one ray against all triangles (see :func:`float64_hits`)."""
+
+    def __init__(self, clear_hit, clear_miss, t, t_tol):
+        self.clear_hit, self.clear_miss, self.t, self.t_tol = clear_hit, clear_miss, t, t_tol
+
+
+def float64_hits(tri64, o, d):
+    """Classify one ray against the triangles ``tri64 (F, 3, 3) float64``.
+
+    Returns a :class:`Float64Hits` with ``clear_hit, clear_miss (F,) bool`` (neither: the ray
+    passes within ``EDGE_TOL`` of an edge or a vertex, lies in the plane, or the triangle is
+    degenerate), ``t (F,)`` the plane crossing (``nan`` where parallel) and ``t_tol (F,)``.
+    """
+    o = np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    a = tri64 - o  # (F, 3, 3): vertices relative to the origin
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    # signed volume of (o, o + d, edge j-k) for the edge opposite vertex i
+    s0 = np.cross(a1, a2) @ d
+    s1 = np.cross(a2, a0) @ d
+    s2 = np.cross(a0, a1) @ d
+    r0, r1, r2 = (np.linalg.norm(x, axis=1) for x in (a0, a1, a2))
+    dn = float(np.linalg.norm(d))
+    scale = np.stack([r1 * r2, r2 * r0, r0 * r1], 1) * dn
+    s = np.stack([s0, s1, s2], 1)
+    pos = s > EDGE_TOL * scale
+    neg = s < -EDGE_TOL * scale
+    n = np.cross(a1 - a0, a2 - a0)
+    den = n @ d
+    nn = np.linalg.norm(n, axis=1)
+    grazing = np.abs(den) <= EDGE_TOL * nn * dn  # in (or nearly in) the plane
+    clear_hit = (pos.all(1) | neg.all(1)) & ~grazing & (nn > 0)
+    clear_miss = pos.any(1) & neg.any(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(den != 0, np.einsum("ij,ij->i", n, a0) / den, np.nan)
+    t_tol = T_TOL * np.maximum(np.maximum(r0, r1), r2) / dn
+    return Float64Hits(clear_hit, clear_miss, t, t_tol)
+
+
+def _per_ray(x, n):
+    return np.broadcast_to(np.asarray(x, np.float64), (n,))
+
+
+def check_hits_float64(hits, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
+    """Assert that closest ``hits`` are right by the float64 reference (with its tolerances)."""
+    tri64 = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    n = len(origins)
+    lo, hi = _per_ray(t_min, n), _per_ray(t_max, n)
+    for i in range(n):
+        ref = float64_hits(tri64, origins[i], directions[i])
+        inside = (ref.t - ref.t_tol >= lo[i]) & (ref.t + ref.t_tol <= hi[i])  # clearly in the interval
+        g = int(hits.face[i])
+        t = float(hits.t[i])
+        if g >= 0:
+            assert lo[i] <= t <= hi[i], f"ray {i}: t = {t} outside [{lo[i]}, {hi[i]}]"
+            assert not ref.clear_miss[g], f"ray {i}: face {g} is returned but the ray clearly misses it"
+            if np.isfinite(ref.t[g]):
+                assert abs(t - ref.t[g]) <= ref.t_tol[g], (
+                    f"ray {i}: face {g} at t = {t}, float64 says {ref.t[g]} (tolerance {ref.t_tol[g]})")
+            nearer = ref.clear_hit & inside & (ref.t + ref.t_tol < t)
+            assert not nearer.any(), (f"ray {i}: face {int(np.flatnonzero(nearer)[0])} is clearly hit at "
+                                      f"t = {ref.t[nearer][0]}, nearer than face {g} at {t}")
+        else:
+            missed = ref.clear_hit & inside
+            assert not missed.any(), (f"ray {i}: a miss, but face {int(np.flatnonzero(missed)[0])} is clearly hit "
+                                      f"at t = {ref.t[missed][0]}")
+
+
+def check_any_float64(occluded, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
+    """Assert that any-hit results are right by the float64 reference: True where some face is
+    clearly hit clearly inside the interval, False where every face is clearly missed or clearly
+    outside it."""
+    tri64 = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    n = len(origins)
+    lo, hi = _per_ray(t_min, n), _per_ray(t_max, n)
+    for i in range(n):
+        ref = float64_hits(tri64, origins[i], directions[i])
+        inside = (ref.t - ref.t_tol >= lo[i]) & (ref.t + ref.t_tol <= hi[i])
+        outside = (ref.t + ref.t_tol < lo[i]) | (ref.t - ref.t_tol > hi[i])
+        if (ref.clear_hit & inside).any():
+            assert occluded[i], f"ray {i}: not occluded, but a face is clearly hit inside the interval"
+        elif (ref.clear_miss | outside).all():
+            assert not occluded[i], f"ray {i}: occluded, but every face is clearly missed or outside the interval"
+
+
+# ---------------------------------------------------------------- other references
 
 
 def moller_trumbore(vertices, faces, o, d):

@@ -6,18 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import grid_mesh, rays_at
-from reference import assert_hits_match, brute_force_closest, moller_trumbore
+from reference import assert_hits_match, brute_force_closest, check_any_float64, moller_trumbore
 
 import bonsai_bvh
 
 METHODS = bonsai_bvh.methods()
 
 
-def check_exact(bvh, v, f, o, d, exact=True):
+def check_exact(bvh, v, f, o, d):
     ref = brute_force_closest(v, f, o, d)
     for width in (2, 4, 8):
-        assert_hits_match(bvh.intersect(o, d, width=width), ref, v, f, o, d, exact=exact)
-        np.testing.assert_array_equal(bvh.occluded(o, d, width=width), ref[1] >= 0)
+        assert_hits_match(bvh.intersect(o, d, width=width), ref, v, f, o, d)
+        occ = bvh.occluded(o, d, width=width)
+        np.testing.assert_array_equal(occ, ref[1] >= 0)
+    check_any_float64(occ, v, f, o, d)
     return ref[1]
 
 
@@ -60,8 +62,6 @@ def all_points():
     return v, np.arange(30, dtype=np.int32).reshape(-1, 3)
 
 
-# stacks of coplanar overlapping triangles: rays grazing them see near-ties (see assert_hits_match)
-NEAR_TIES = {"identical_faces", "equal_centroids", "all_points"}
 CASES = {"one_triangle": one_triangle, "identical_faces": identical_faces, "equal_centroids": equal_centroids,
          "zero_area": zero_area, "all_points": all_points}
 
@@ -76,7 +76,7 @@ def test_degenerate_inputs(method, case):
         assert bvh.nodes.count.max() <= max_leaf
         assert np.isfinite(bvh.sah())
     o, d = rays_at(v, 100, seed=4)
-    check_exact(bvh, v, f, o, d, exact=case not in NEAR_TIES)
+    check_exact(bvh, v, f, o, d)
 
 
 @pytest.mark.parametrize("scale", [1e-8, 1e-3, 1e3, 1e8])

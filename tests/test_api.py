@@ -77,7 +77,9 @@ def dataclass_error():
     (V, -F - 1, ValueError, "faces index out of range"),
     (np.where(np.arange(len(V))[:, None] == 5, np.nan, V), F, ValueError, "vertices must be finite.*row 5"),
     (np.full_like(V, np.inf), F, ValueError, "vertices must be finite"),
-    (V.astype(np.float64) * 1e39, F, ValueError, "overflow float32"),
+    (V.astype(np.float64) * 1e39, F, ValueError, r"vertices must lie within \+-1.8e\+18"),
+    (V.astype(np.float64) * 1e41, F, ValueError, r"vertices must lie within"),  # beyond float32 too
+    (np.where(np.arange(len(V))[:, None] == 7, 2e18, V), F, ValueError, r"must lie within.*row 7"),
     (V.astype(np.complex64), F, TypeError, "vertices must have a real or integer dtype"),
     (V.astype(bool), F, TypeError, "vertices must have a real or integer dtype"),
     (V, F.astype(np.float64) + 0.5, TypeError, "faces must hold integer vertex indices"),
@@ -145,6 +147,9 @@ def test_hits_object_and_ray_arguments():
     ((np.full((1, 3), np.nan), np.ones((1, 3))), ValueError, "origins must be finite"),
     ((np.zeros((1, 3)), np.full((1, 3), np.inf)), ValueError, "directions must be finite"),
     ((np.zeros((1, 3), complex), np.ones((1, 3))), TypeError, "origins must have a real"),
+    ((np.full((1, 3), 3e18), np.ones((1, 3))), ValueError, r"origins must lie within \+-1.8e\+18"),
+    ((np.zeros((1, 3)), np.full((1, 3), 1e-30)), ValueError, "directions must have a component of magnitude"),
+    ((np.zeros((1, 3)), np.full((1, 3), 1e-44)), ValueError, "directions must have a component"),  # denormal
 ])
 def test_bad_rays(args, exc, text):
     bvh = bonsai_bvh.build(V, F)

@@ -1,12 +1,13 @@
 """Every builder on real scenes from ../shared/scenes (skipped when the folder is absent):
-structural invariants, and hits against brute force on camera and random rays."""
+structural invariants, and hits on camera and random rays exactly those of the triangle test on
+every triangle (widths 2, 4 and 8), and right by the independent float64 reference."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from conftest import scene_path
-from reference import assert_hits_match, brute_force_closest
+from reference import assert_hits_match, brute_force_closest, check_any_float64
 
 import bonsai_bvh
 from bonsai_bvh.rays import frame_scene, random_rays
@@ -25,7 +26,16 @@ def scene(request):
     ro, rd = random_rays(lo, hi, 40, np.random.default_rng(1))
     o = np.concatenate([o[pick], ro])
     d = np.concatenate([d[pick], rd])
-    return mesh, o, d, brute_force_closest(mesh.vertices, mesh.faces, o, d)
+    ref = brute_force_closest(mesh.vertices, mesh.faces, o, d)
+    # the float64 check of the oracle itself, once per scene (it is the slow part)
+    assert_hits_match(_Hits(*ref), ref, mesh.vertices, mesh.faces, o, d)
+    check_any_float64(ref[1] >= 0, mesh.vertices, mesh.faces, o, d)
+    return mesh, o, d, ref
+
+
+class _Hits:
+    def __init__(self, t, face, u, v):
+        self.t, self.face, self.u, self.v = t, face, u, v
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -34,8 +44,8 @@ def test_real_scene(method, scene):
     bvh = bonsai_bvh.build(mesh, method=method)
     assert bvh.check() == []
     assert (ref[1] >= 0).sum() > 20
-    hits = bvh.intersect(o, d)
-    # real scenes hold coplanar duplicates (conference): near-ties may pick another face at the same t
-    assert_hits_match(hits, ref, mesh.vertices, mesh.faces, o, d, exact=False)
-    assert (hits.face == ref[1]).mean() >= 0.97
-    np.testing.assert_array_equal(bvh.occluded(o, d), ref[1] >= 0)
+    for width in (2, 4, 8):
+        hits = bvh.intersect(o, d, width=width)
+        for got, want in zip((hits.t, hits.face, hits.u, hits.v), ref):
+            np.testing.assert_array_equal(got, want, err_msg=f"width {width}")
+        np.testing.assert_array_equal(bvh.occluded(o, d, width=width), ref[1] >= 0)

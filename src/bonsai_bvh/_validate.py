@@ -13,6 +13,15 @@ import numbers
 
 import numpy as np
 
+MAX_COORDINATE = 1.8e18
+"""Largest coordinate magnitude of vertices and ray origins (Embree documents the same bound).
+Beyond it the products in the watertight test and in box areas leave float32's range, so a hit or
+a SAH value could no longer be trusted."""
+MIN_DIRECTION = 2.0 ** -64
+"""Smallest largest-component magnitude of a ray direction (about 5.4e-20). ``t`` is measured in
+units of the direction's length: with a shorter direction, hits inside the coordinate range could
+lie beyond float32's range of ``t``."""
+
 
 def _describe(a) -> str:
     if isinstance(a, np.ndarray):
@@ -41,23 +50,39 @@ def as_vertices(vertices, name: str = "vertices", check_finite: bool = True) -> 
     TypeError
         For non-numeric, complex or boolean input.
     ValueError
-        For a wrong shape, no vertices, non-finite values (unless ``check_finite=False``) or values
-        that overflow float32.
+        For a wrong shape, no vertices, or (unless ``check_finite=False``) a value that is not
+        finite or lies outside ``[-MAX_COORDINATE, MAX_COORDINATE]``.
     """
     arr = _as_real_array(vertices, name)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (V, 3), got {arr.shape}")
     if arr.shape[0] == 0:
         raise ValueError(f"{name} is empty: got shape {arr.shape}")
-    if check_finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
-        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
-        raise ValueError(f"{name} must be finite, got {arr[bad].tolist()} at row {bad}")
     with np.errstate(over="ignore", invalid="ignore"):
         out = np.ascontiguousarray(arr, dtype=np.float32)
-    if check_finite and not np.isfinite(out).all():
-        bad = int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])
-        raise ValueError(f"{name} overflow float32 at row {bad}: {arr[bad].tolist()}")
+    if check_finite:
+        check_coordinates(out, arr, name)
     return out
+
+
+def check_coordinates(out: np.ndarray, original: np.ndarray, name: str) -> None:
+    """Raise ``ValueError`` unless every value of the float32 ``(n, 3)`` array ``out`` is finite and
+    within ``[-MAX_COORDINATE, MAX_COORDINATE]``; ``original`` is what the caller passed (for the
+    message)."""
+    if out.size == 0:
+        return
+    with np.errstate(invalid="ignore"):
+        ok = bool(np.abs(out).max() <= MAX_COORDINATE)  # False for NaN too
+    if ok:
+        return
+    finite = np.isfinite(original).all(axis=1) if original.dtype.kind == "f" else np.ones(len(original), bool)
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
+        raise ValueError(f"{name} must be finite, got {original[bad].tolist()} at row {bad}")
+    big = ~(np.abs(out) <= MAX_COORDINATE).all(axis=1)
+    bad = int(np.flatnonzero(big)[0])
+    raise ValueError(f"{name} must lie within +-{MAX_COORDINATE:g} (float32 arithmetic on larger coordinates "
+                     f"overflows), got {original[bad].tolist()} at row {bad}")
 
 
 def as_faces(faces, n_vertices: int, name: str = "faces") -> np.ndarray:
@@ -110,7 +135,8 @@ def as_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
 
     A single ray may be given as ``(3,)`` arrays; one of the two may be ``(3,)`` and is then
     broadcast against the other. Directions need not be normalised (``t`` is measured in units
-    of the direction's length) but must be finite and non-zero.
+    of the direction's length) but must be finite, with a component of magnitude at least
+    ``MIN_DIRECTION``; origins must lie within ``MAX_COORDINATE``.
     """
     o = _as_real_array(origins, "origins")
     d = _as_real_array(directions, "directions")
@@ -125,19 +151,22 @@ def as_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
         d = np.broadcast_to(d, o.shape)
     if o.shape[0] != d.shape[0]:
         raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
-    o = np.ascontiguousarray(o, dtype=np.float32)
-    d = np.ascontiguousarray(d, dtype=np.float32)
-    if not np.isfinite(o).all():
-        bad = int(np.flatnonzero(~np.isfinite(o).all(axis=1))[0])
-        raise ValueError(f"origins must be finite, got {o[bad].tolist()} at row {bad}")
-    if not np.isfinite(d).all():
-        bad = int(np.flatnonzero(~np.isfinite(d).all(axis=1))[0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        o32 = np.ascontiguousarray(o, dtype=np.float32)
+        d32 = np.ascontiguousarray(d, dtype=np.float32)
+    check_coordinates(o32, o, "origins")
+    if not np.isfinite(d32).all():
+        bad = int(np.flatnonzero(~np.isfinite(d32).all(axis=1))[0])
         raise ValueError(f"directions must be finite, got {d[bad].tolist()} at row {bad}")
-    zero = (d[:, 0] == 0) & (d[:, 1] == 0) & (d[:, 2] == 0)  # (column-wise: .any(axis=1) is 40x slower)
-    if zero.any():
-        bad = int(np.flatnonzero(zero)[0])
-        raise ValueError(f"directions must be non-zero, got [0, 0, 0] at row {bad}")
-    return o, d
+    big = np.maximum(np.maximum(np.abs(d32[:, 0]), np.abs(d32[:, 1])), np.abs(d32[:, 2]))  # (column-wise: fast)
+    short = big < MIN_DIRECTION
+    if short.any():
+        bad = int(np.flatnonzero(short)[0])
+        if big[bad] == 0:
+            raise ValueError(f"directions must be non-zero, got [0, 0, 0] at row {bad}")
+        raise ValueError(f"directions must have a component of magnitude >= {MIN_DIRECTION:.3g} (t is measured in "
+                         f"units of the direction's length), got {d[bad].tolist()} at row {bad}")
+    return o32, d32
 
 
 def as_ray_bounds(value, n: int, name: str, default: float) -> np.ndarray:

@@ -23,11 +23,21 @@ from numba import prange
 from ..kernels.jit import inline, parallel_kernel
 from .triangle import ray_setup, watertight
 
-ROBUST = np.float32(1.0 + 2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
-MARGIN = np.float32(1.0 + 2.0**-16)
-"""Boxes are culled only when they start beyond ``best_t * MARGIN``: a hit on a box face may be
-computed an ulp or two nearer than the box entry, and a near-tie must still be looked at."""
+ROBUST = np.float32(2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
+"""A box's exit distance is widened by ``|exit| * ROBUST`` (``2 gamma(3)``, Ize 2013): entry and
+exit are each within ``gamma(3)`` of the exact values, whatever their sign."""
+MARGIN = np.float32(2.0**-16)
+"""Boxes are culled only when they start beyond ``best_t + |best_t| * MARGIN`` (and, for any hit,
+beyond ``t_max`` widened alike): a hit on a box face may be computed an ulp or two nearer than
+the box entry, and a near-tie must still be looked at."""
 F0 = np.float32(0.0)
+
+
+@inline
+def widen(t, rel):
+    """``t`` moved towards +inf by ``|t| * rel``: an upper bound that stays one for negative ``t``
+    too (``t * (1 + rel)`` alone would shrink it); infinities stay as they are."""
+    return t * (np.float32(1.0) + rel) if t > F0 else t * (np.float32(1.0) - rel)
 
 
 @inline
@@ -35,7 +45,7 @@ def slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_lo, 
     """Entry and exit distance of the ray in child box ``c`` of ``node``, clipped to ``[t_lo, t_hi]``
     (a miss when entry > exit). Each axis tightens the interval with ``a if a > t0 else t0``, which
     ignores a NaN (a ray lying in the box's face plane: ``0 * inf``), so such a ray is inside the
-    slab. The exit is widened by ``1 + 2 gamma(3)`` against rounding (Ize 2013)."""
+    slab. The exit is widened by ``2 gamma(3)`` of its magnitude against rounding (Ize 2013)."""
     t0 = t_lo
     t1 = np.float32(np.inf)
     a = (bounds[node, nx, c] - ox) * ix
@@ -50,7 +60,7 @@ def slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_lo, 
     t1 = a if a < t1 else t1
     a = (bounds[node, fz, c] - oz) * iz
     t1 = a if a < t1 else t1
-    t1 = t1 * ROBUST
+    t1 = widen(t1, ROBUST)
     return t0, (t1 if t1 < t_hi else t_hi)
 
 
@@ -74,7 +84,7 @@ def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_m
     fy = 5 - ny
     fz = 7 - nz
     best_t = t_max
-    cull = t_max * MARGIN
+    cull = widen(t_max, MARGIN)
     best_f = -1
     best_u = F0
     best_v = F0
@@ -103,7 +113,7 @@ def closest_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_m
                         best_f = f
                         best_u = u
                         best_v = v
-                        cull = best_t * MARGIN
+                        cull = widen(best_t, MARGIN)
             continue
         node = st_node[sp]
         visits += 1
@@ -150,6 +160,7 @@ def any_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, st_
     fz = 7 - nz
     visits = 0
     tests = 0
+    cull = widen(t_max, MARGIN)
     st_node[0] = 0
     st_cnt[0] = 0
     sp = 1
@@ -167,7 +178,7 @@ def any_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, st_
         node = st_node[sp]
         visits += 1
         for c in range(width):
-            t0, t1 = slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_min, t_max)
+            t0, t1 = slab(bounds, node, c, nx, ny, nz, fx, fy, fz, ox, oy, oz, ix, iy, iz, t_min, cull)
             if t0 <= t1:
                 st_node[sp] = child[node, c]
                 st_cnt[sp] = count[node, c]
