@@ -145,3 +145,28 @@ def test_agrees_with_moller_trumbore_away_from_edges(method):
         else:
             # a disagreement is only allowed for a graze of an edge: then the t still agrees
             assert face == hits.face[i] or np.isclose(t, hits.t[i], rtol=1e-4)
+
+
+def _many(kind, n):
+    rng = np.random.default_rng(0)
+    if kind == "copies":  # one triangle n times
+        v, _ = one_triangle()
+        return v, np.tile([0, 1, 2], (n, 1)).astype(np.int32)
+    if kind == "collinear":  # zero-area triangles along one line: every split costs 0
+        p = rng.random((n, 1)).astype(np.float32)
+        v = np.concatenate([p * [1, 1, 1], p * [1, 1, 1] + 1e-3, p * [1, 1, 1] + 2e-3]).astype(np.float32)
+        return v, np.stack([np.arange(n), np.arange(n) + n, np.arange(n) + 2 * n], 1).astype(np.int32)
+    return equal_centroids(n, seed=1)
+
+
+@pytest.mark.parametrize("kind", ["copies", "collinear", "coincident_centroids"])
+@pytest.mark.parametrize("method", METHODS)
+def test_duplicates_build_balanced_trees(method, kind):
+    """10^5 copies of one triangle (or zero-area triangles on a line, or triangles about one
+    centroid) tie every split: the builders split by count, so the depth stays below 2 log2 N
+    (a chain of depth N made these builds quadratic)."""
+    n = 100_000
+    v, f = _many(kind, n)
+    bvh = bonsai_bvh.build(v, f, method=method)
+    assert bvh.depth <= 2 * np.log2(n), f"depth {bvh.depth}"
+    assert bvh.check() == []

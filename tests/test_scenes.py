@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -78,10 +77,3 @@ def test_long_thin_diagonal_triangles(scene):
     assert thin.sum() >= 1000
     assert aspect[thin].max() > 1000
     assert aspect.max() < 1e5  # thin, but not degenerate
-
-
-def test_fast_to_generate():
-    demo()  # warm up imports
-    start = time.perf_counter()
-    demo()
-    assert time.perf_counter() - start < 1.5

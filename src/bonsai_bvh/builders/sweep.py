@@ -75,7 +75,7 @@ def sort_axes(box, orders):
 def sweep_axis(box, order, b, e, areas):
     """Best split of positions ``[b, e)`` along one sorted ``order``: returns ``(m, sum_an)``, the
     left child being ``order[b:m]`` and ``sum_an = A_L N_L + A_R N_R`` (half areas, float32).
-    ``areas[b:e]`` is float32 scratch."""
+    Ties go to the split nearest the middle. ``areas[b:e]`` is float32 scratch."""
     best = INF32
     best_m = (b + e) // 2
     # 1. prefix areas: areas[k] = A(box of order[b..k])
@@ -92,7 +92,11 @@ def sweep_axis(box, order, b, e, areas):
         dy = a5 + a1
         dz = a6 + a2
         areas[k] = dx * dy + dy * dz + dz * dx
-    # 2. suffix boxes, and the cost of splitting before position k
+    # 2. suffix boxes, and the cost of splitting before position k; among equal costs the most
+    #    balanced split wins (coincident or zero-area references tie everywhere, and taking the
+    #    first would build a chain of depth n)
+    mid2 = b + e
+    best_off = e - b
     a0 = a1 = a2 = a4 = a5 = a6 = -INF32
     for k in range(e - 1, b, -1):
         i = order[k]
@@ -106,9 +110,12 @@ def sweep_axis(box, order, b, e, areas):
         dy = a5 + a1
         dz = a6 + a2
         cost = areas[k - 1] * np.float32(k - b) + (dx * dy + dy * dz + dz * dx) * np.float32(e - k)
-        if cost < best:
-            best = cost
-            best_m = k
+        if cost <= best:
+            off = abs(2 * k - mid2)
+            if cost < best or off < best_off:
+                best = cost
+                best_m = k
+                best_off = off
     return best_m, best
 
 
