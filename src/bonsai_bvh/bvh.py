@@ -407,7 +407,7 @@ class BVH:
         """
         import time
 
-        from .queries._common import bottom_up_order
+        from .queries._common import TreeSchedule
         from .queries.refit import refit_boxes
 
         v = _validate.as_vertices(vertices)
@@ -421,17 +421,17 @@ class BVH:
         v = np.array(v, dtype=np.float32, order="C", copy=True)
         t0 = time.perf_counter()
         c = self._qcache()
-        if "order" not in c:
-            c["order"] = bottom_up_order(self.nodes)
-        order, starts = c["order"]
+        if "schedule" not in c:
+            c["schedule"] = TreeSchedule(self.nodes)
+        sch = c["schedule"]
         n, r = self.n_nodes, self.n_references
         lower = np.empty((n, 3), np.float32)
         upper = np.empty((n, 3), np.float32)
         ref_lower = np.empty((r, 3), np.float32)
         ref_upper = np.empty((r, 3), np.float32)
         with thread_limit(_threads(n_threads)):
-            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, order, starts,
-                        ref_lower, ref_upper, lower, upper)
+            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, sch.post, sch.sub_start,
+                        sch.sub_end, sch.top, ref_lower, ref_upper, lower, upper)
         nodes = BinaryNodes(lower, upper, self.nodes.first, self.nodes.count)
         ct = self.options.get("traversal_cost", 1.0)
         ci = self.options.get("intersection_cost", 1.0)
@@ -455,7 +455,7 @@ class BVH:
             for a in (v, lower, upper, ref_lower, ref_upper):
                 a.setflags(write=False)
             self.vertices, self.nodes, self.ref_lower, self.ref_upper = v, nodes, ref_lower, ref_upper
-            self._query_cache = {"order": (order, starts)}
+            self._query_cache = {"schedule": sch}
         self._trace = {}
         with thread_limit(_threads(n_threads)):
             for w in widths:  # re-derive the layouts that were in use, so the next query pays nothing
@@ -529,21 +529,29 @@ class BVH:
     def save(self, path) -> Path:
         """Write the BVH to ``path`` (a versioned ``.npz`` without pickle); returns the path.
 
-        The file is written to a temporary name and renamed, so an interrupted save never leaves
-        a truncated file behind.
+        The file is written to a temporary name in the same folder and renamed, so an
+        interrupted save never leaves a truncated file behind; a missing parent folder is
+        created, the file gets the permissions of any new file (the umask applies), and errors
+        are ``OSError`` naming ``path``.
         """
         from .serialize import save_bvh
 
         return save_bvh(self, path)
 
     @classmethod
-    def load(cls, path) -> "BVH":
-        """Read a BVH written by :meth:`save`. Every array's shape, dtype and index range and the
-        tree's structure are checked before any kernel touches them; a damaged or foreign file
-        raises ``ValueError``."""
-        from .serialize import load_bvh
+    def load(cls, path, *, max_bytes: int | None = None) -> "BVH":
+        """Read a BVH written by :meth:`save`.
 
-        return load_bvh(cls, path)
+        The zip directory, the metadata (every field's type), every array's header, dtype,
+        shape and index range, the digest, the tree's structure and its boxes (children inside
+        parents, references inside leaves and covering their triangles) are checked before any
+        kernel touches them (``serialize``'s docstring lists the checks and what the digest does
+        not promise). ``max_bytes`` (default ``serialize.DEFAULT_MAX_BYTES``, 2 GiB) bounds the
+        declared size of the arrays. A damaged, foreign or hostile file raises
+        ``serialize.BVHFileError`` (a ``ValueError``)."""
+        from .serialize import DEFAULT_MAX_BYTES, load_bvh
+
+        return load_bvh(cls, path, DEFAULT_MAX_BYTES if max_bytes is None else max_bytes)
 
 
 def _threads(n_threads):
