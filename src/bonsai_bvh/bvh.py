@@ -407,7 +407,7 @@ class BVH:
         """
         import time
 
-        from .queries._common import TreeSchedule
+        from .queries._common import bottom_up_order
         from .queries.refit import refit_boxes
 
         v = _validate.as_vertices(vertices)
@@ -421,17 +421,17 @@ class BVH:
         v = np.array(v, dtype=np.float32, order="C", copy=True)
         t0 = time.perf_counter()
         c = self._qcache()
-        if "schedule" not in c:
-            c["schedule"] = TreeSchedule(self.nodes)
-        sch = c["schedule"]
+        if "order" not in c:
+            c["order"] = bottom_up_order(self.nodes)
+        order, starts = c["order"]
         n, r = self.n_nodes, self.n_references
         lower = np.empty((n, 3), np.float32)
         upper = np.empty((n, 3), np.float32)
         ref_lower = np.empty((r, 3), np.float32)
         ref_upper = np.empty((r, 3), np.float32)
         with thread_limit(_threads(n_threads)):
-            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, sch.post, sch.sub_start,
-                        sch.sub_end, sch.top, ref_lower, ref_upper, lower, upper)
+            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, order, starts,
+                        ref_lower, ref_upper, lower, upper)
         nodes = BinaryNodes(lower, upper, self.nodes.first, self.nodes.count)
         ct = self.options.get("traversal_cost", 1.0)
         ci = self.options.get("intersection_cost", 1.0)
@@ -455,7 +455,7 @@ class BVH:
             for a in (v, lower, upper, ref_lower, ref_upper):
                 a.setflags(write=False)
             self.vertices, self.nodes, self.ref_lower, self.ref_upper = v, nodes, ref_lower, ref_upper
-            self._query_cache = {"schedule": sch}
+            self._query_cache = {"order": (order, starts)}
         self._trace = {}
         with thread_limit(_threads(n_threads)):
             for w in widths:  # re-derive the layouts that were in use, so the next query pays nothing
