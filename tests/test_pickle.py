@@ -43,7 +43,7 @@ def test_refit_state_travels():
     first = bvh.sah()
     bvh.refit((v * 1.5 + 1).astype(np.float32))
     back = pickle.loads(pickle.dumps(bvh))
-    assert back.refit(back.vertices)["first_sah"] == first
+    assert back.refit(back.vertices)["first_sah"] == pytest.approx(first, rel=1e-12)
 
 
 def test_damaged_state_is_refused():

@@ -60,7 +60,7 @@ def test_split_trees_get_whole_triangle_boxes():
     tri = v[f[bvh.prim_ids]]
     np.testing.assert_array_equal(bvh.ref_lower, tri.min(1))
     np.testing.assert_array_equal(bvh.ref_upper, tri.max(1))
-    assert rep["first_sah"] == first and rep["sah_ratio"] >= 1.0
+    assert rep["first_sah"] == pytest.approx(first, rel=1e-12) and rep["sah_ratio"] >= 1.0
     assert bvh.check() == []
     o, d = rays_at(v, 300, seed=4)
     t, face = _closest_oracle(v, f, o, d)
@@ -88,7 +88,7 @@ def test_degradation_and_rebuild_above():
     rep2 = bvh.refit(scrambled, rebuild_above=1.5)
     assert rep2["rebuilt"] and rep2["sah_ratio"] > 1.5
     assert bvh.method == "bonsai" and bvh.options["max_leaf_size"] == 4
-    assert rep2["sah"] == bvh.sah() and rep2["first_sah"] == bvh.sah() != first
+    assert rep2["sah"] == pytest.approx(bvh.sah(), rel=1e-12) and rep2["first_sah"] == rep2["sah"] != first
     assert bvh.check() == []
     o, d = rays_at(scrambled, 200, seed=6)
     t, face = _closest_oracle(scrambled, f, o, d)

@@ -407,35 +407,35 @@ class BVH:
         """
         import time
 
-        from .queries._common import bottom_up_order
-        from .queries.refit import refit_boxes
+        from .queries._common import TreeSchedule
+        from .queries.refit import refit_boxes, tree_sah
 
         v = _validate.as_vertices(vertices)
         if v.shape != self.vertices.shape:
             raise ValueError(f"vertices must have shape {self.vertices.shape} (the same mesh), got {v.shape}")
         if rebuild_above is not None:
             rebuild_above = _validate.check_float(rebuild_above, "rebuild_above", 1.0)
+        ct = float(self.options.get("traversal_cost", 1.0))
+        ci = float(self.options.get("intersection_cost", 1.0))
         first_sah = self.__dict__.get("_first_sah")
         if first_sah is None:
-            first_sah = self._first_sah = self.sah()
+            first_sah = self._first_sah = tree_sah(self.nodes.lower, self.nodes.upper, self.nodes.count, ct, ci)
         v = np.array(v, dtype=np.float32, order="C", copy=True)
         t0 = time.perf_counter()
         c = self._qcache()
-        if "order" not in c:
-            c["order"] = bottom_up_order(self.nodes)
-        order, starts = c["order"]
+        if "schedule" not in c:
+            c["schedule"] = TreeSchedule(self.nodes)
+        sch = c["schedule"]
         n, r = self.n_nodes, self.n_references
         lower = np.empty((n, 3), np.float32)
         upper = np.empty((n, 3), np.float32)
         ref_lower = np.empty((r, 3), np.float32)
         ref_upper = np.empty((r, 3), np.float32)
         with thread_limit(_threads(n_threads)):
-            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, order, starts,
-                        ref_lower, ref_upper, lower, upper)
+            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, sch.post, sch.sub_start,
+                        sch.sub_end, sch.top, ref_lower, ref_upper, lower, upper)
         nodes = BinaryNodes(lower, upper, self.nodes.first, self.nodes.count)
-        ct = self.options.get("traversal_cost", 1.0)
-        ci = self.options.get("intersection_cost", 1.0)
-        sah = sah_cost(lower, upper, nodes.count, ct, ci)
+        sah = tree_sah(lower, upper, nodes.count, ct, ci)
         ratio = sah / first_sah if first_sah > 0 else 1.0
         rebuilt = rebuild_above is not None and ratio > rebuild_above
         widths = list(self._trace)
@@ -449,13 +449,13 @@ class BVH:
             self.__dict__.update({k: getattr(new, k) for k in ("vertices", "nodes", "ref_lower", "ref_upper",
                                                                "prim_ids", "depth", "build_seconds", "phases",
                                                                "build_stats")})
-            self._first_sah = sah = new.sah()
+            self._first_sah = sah = tree_sah(new.nodes.lower, new.nodes.upper, new.nodes.count, ct, ci)
             self._query_cache = {}
         else:
             for a in (v, lower, upper, ref_lower, ref_upper):
                 a.setflags(write=False)
             self.vertices, self.nodes, self.ref_lower, self.ref_upper = v, nodes, ref_lower, ref_upper
-            self._query_cache = {"order": (order, starts)}
+            self._query_cache = {"schedule": sch}
         self._trace = {}
         with thread_limit(_threads(n_threads)):
             for w in widths:  # re-derive the layouts that were in use, so the next query pays nothing

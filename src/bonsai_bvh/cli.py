@@ -4,6 +4,11 @@ It calls the public API only. A ``MESH`` argument is a file ``load_mesh`` reads 
 .off .glb .gltf, optionally .gz, or an instance .json) or the word ``demo`` for the built-in scene.
 Builder options are given as ``-O name=value`` and checked against the method like ``build``'s
 keyword arguments.
+
+Errors: a bad argument, an unreadable or hostile file, a file that cannot be written and running
+out of memory all end as one line ``bonsai-bvh: error: ...`` on stderr and exit status 2
+(argparse's own usage errors also exit with 2); Ctrl-C exits with 130. Output files (``-o``,
+``--save``, ``--out``) get their folders created and the permissions of any new file.
 """
 
 from __future__ import annotations
@@ -17,13 +22,66 @@ from pathlib import Path
 import numpy as np
 
 
-def _load(mesh_arg: str):
+#: Largest image side and pixel count of ``render``/``demo``/``bench`` ``--size`` (a 8192 x 8192
+#: render takes about 10 GB: rays, hits and colours are whole-image arrays).
+MAX_SIDE = 16384
+MAX_PIXELS = 8192 * 8192
+
+
+def _load(mesh_arg: str, args=None):
     from . import scenes
     from .io import load_mesh
 
     if mesh_arg == "demo":
         return scenes.demo()
-    return load_mesh(mesh_arg)
+    limits = {}
+    for name in ("max_bytes", "max_triangles", "max_instances"):
+        if getattr(args, name, None) is not None:
+            limits[name] = getattr(args, name)
+    return load_mesh(mesh_arg, allow_outside=bool(getattr(args, "allow_outside", False)), **limits)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return value
+
+
+def _byte_count(text: str) -> int:
+    """A byte count: ``1000000``, ``512M``, ``2G`` (K, M, G, T: powers of 1024)."""
+    scale = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(text[-1:].upper(), 1)
+    digits = text[:-1] if scale > 1 else text
+    try:
+        value = int(digits) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a byte count like 1000000, 512M or 2G, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive byte count, got {text!r}")
+    return value
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(t) for t in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, got {text!r}")
+    return values
 
 
 def _parse_value(text: str):
@@ -43,9 +101,9 @@ def _parse_value(text: str):
 def _options(pairs) -> dict:
     out = {}
     for p in pairs or []:
-        if "=" not in p:
-            raise SystemExit(f"error: option {p!r} must look like name=value")
-        k, v = p.split("=", 1)
+        k, eq, v = p.partition("=")
+        if not eq or not k.strip():
+            raise ValueError(f"option {p!r} must look like NAME=VALUE (-O max_leaf_size=4)")
         out[k.strip()] = _parse_value(v.strip())
     return out
 
@@ -89,7 +147,7 @@ def cmd_methods(args) -> int:
 
 
 def cmd_info(args) -> int:
-    mesh = _load(args.mesh)
+    mesh = _load(args.mesh, args)
     v, f = mesh.vertices, mesh.faces
     tri = v[f].astype(np.float64)
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -111,11 +169,12 @@ def cmd_info(args) -> int:
 def cmd_build(args) -> int:
     from .progress import Progress, prepare_kernels
 
-    mesh = _load(args.mesh)
+    opts = _options(args.option)
+    mesh = _load(args.mesh, args)
     if not args.quiet:
         prepare_kernels([args.method])
     progress = Progress(enabled=not args.quiet)
-    bvh = _build(mesh, args.method, _options(args.option), args.threads, progress)
+    bvh = _build(mesh, args.method, opts, args.threads, progress)
     progress.close()
     st = bvh.stats()
     if args.save:
@@ -142,27 +201,34 @@ def _camera_for(mesh, size):
 
 def _size(text: str):
     try:
-        if "x" in text:
+        if "x" in text.lower():
             w, h = text.lower().split("x")
-            return int(w), int(h)
-        return int(text), int(text)
+            w, h = int(w), int(h)
+        else:
+            w = h = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"size must look like 1024 or 1024x768, got {text!r}") from None
+    if not (1 <= w <= MAX_SIDE and 1 <= h <= MAX_SIDE) or w * h > MAX_PIXELS:
+        raise argparse.ArgumentTypeError(f"size must be 1 to {MAX_SIDE} pixels a side and at most {MAX_PIXELS:,} "
+                                         f"pixels in all (8192x8192, about 10 GB to render), got {text!r}")
+    return w, h
 
 
 def cmd_render(args) -> int:
     from .progress import Progress, prepare_kernels
-    from .render import render, write_png
+    from .render import image_format, render, write_image
     from .views import choose_camera
 
-    mesh = _load(args.mesh)
+    image_format(args.output)  # an unwritable format fails now, not after the build
+    opts = _options(args.option)
+    mesh = _load(args.mesh, args)
     prepare_kernels([args.method])
     progress = Progress()
-    bvh = _build(mesh, args.method, _options(args.option), args.threads, progress)
+    bvh = _build(mesh, args.method, opts, args.threads, progress)
     progress.close()
     cam, info = choose_camera(bvh, *mesh.bounds(), args.size[0], args.size[1], args.view)
     img = render(bvh, cam, mode=args.mode, width=args.width)
-    path = write_png(args.output, img)
+    path = write_image(args.output, img)
     print(f"wrote {path} ({args.mode}, {img.shape[1]}x{img.shape[0]}, {bvh.method}, camera {info['kind']})")
     return 0
 
@@ -234,12 +300,14 @@ def cmd_bench(args) -> int:
     from .bench.report import table
     from .progress import prepare_kernels
 
+    if args.queries:
+        return _bench_queries(args)
     chosen = args.methods.split(",") if args.methods else methods()
     for m in chosen:
         if m not in methods():
             raise ValueError(f"unknown method {m!r}; valid methods: {', '.join(methods())}")
     peers = [p for p in args.peers.split(",") if p] if args.peers else []
-    threads = [int(t) for t in args.threads.split(",")]
+    threads = args.threads
     paths = _scene_paths(args.scenes)
     prepare_kernels(chosen)
     res = suite.run(paths, chosen, peers, threads, out_dir=args.out, repeats=args.repeats,
@@ -250,6 +318,18 @@ def cmd_bench(args) -> int:
         print(table(sc))
     print(f"\nwrote {Path(args.out) / 'bench.json'}" + (f" and {len(res.get('plots', []))} plots" if res.get("plots") else
                                                         " (no plots: matplotlib is not installed)"))
+    return 0
+
+
+def _bench_queries(args) -> int:
+    from .bench import queries
+
+    threads = max(int(t) for t in args.threads.split(","))
+    res = queries.run(_scene_paths(args.scenes), threads=threads, out_dir=args.out, repeats=args.trace_repeats,
+                      n_rays=args.query_rays, n_points=args.query_points)
+    print()
+    print(queries.table(res))
+    print(f"\nwrote {Path(args.out) / 'queries.json'}")
     return 0
 
 
@@ -267,14 +347,23 @@ def make_parser() -> argparse.ArgumentParser:
         if method:
             sp.add_argument("--method", "-m", default="binned", help="builder (see 'bonsai-bvh methods')")
             sp.add_argument("--option", "-O", action="append", metavar="NAME=VALUE", help="builder option")
-            sp.add_argument("--threads", "-t", type=int, default=None, help="threads (default: all cores)")
+            sp.add_argument("--threads", "-t", type=_positive_int, default=None, help="threads (default: all cores)")
+        limits = sp.add_argument_group("limits of the mesh file (load_mesh's keywords)")
+        limits.add_argument("--max-bytes", type=_byte_count, default=None,
+                            help="most bytes read after decompression, over every file referred to (default 512M)")
+        limits.add_argument("--max-triangles", type=_positive_int, default=None,
+                            help="most triangles, counted before they are built (default 33554432)")
+        limits.add_argument("--max-instances", type=_positive_int, default=None,
+                            help="most mesh placements: glTF nodes, instance entries (default 1000000)")
+        limits.add_argument("--allow-outside", action="store_true",
+                            help="read files a glTF or instance file refers to outside its folder")
 
     sp = sub.add_parser("demo", help="the main job: build the built-in scene with every method, compare, render")
     sp.add_argument("--methods", help="comma-separated methods (default: all)")
     sp.add_argument("--size", type=_size, default=(512, 512), help="image size (default 512)")
-    sp.add_argument("--detail", type=float, default=1.0, help="scene detail (1 = about 171K triangles)")
-    sp.add_argument("--repeats", type=int, default=3, help="builds per method (median reported)")
-    sp.add_argument("--threads", "-t", type=int, default=None)
+    sp.add_argument("--detail", type=_positive_float, default=1.0, help="scene detail (1 = about 171K triangles)")
+    sp.add_argument("--repeats", type=_positive_int, default=3, help="builds per method (median reported)")
+    sp.add_argument("--threads", "-t", type=_positive_int, default=None)
     sp.add_argument("--out", default="bonsai-demo", help="folder for the images (default ./bonsai-demo)")
     sp.set_defaults(func=cmd_demo)
 
@@ -292,7 +381,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("render", help="render the mesh to a PNG")
     mesh_args(sp)
-    sp.add_argument("-o", "--output", required=True, help="output .png")
+    sp.add_argument("-o", "--output", required=True,
+                    help="output image; its suffix names the format (.png, or .jpg, .bmp, .tif ... with Pillow)")
     sp.add_argument("--mode", choices=("shaded", "depth", "heat"), default="shaded")
     sp.add_argument("--size", type=_size, default=(1024, 1024))
     sp.add_argument("--width", type=int, choices=(2, 4, 8), default=4, help="BVH width traced")
@@ -306,15 +396,21 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--methods", help="comma-separated methods (default: all)")
     sp.add_argument("--peers", default="embree,open3d,mitsuba",
                     help="comma-separated peers (default embree,open3d,mitsuba; '' for none)")
-    sp.add_argument("--threads", default="1,2", help="thread counts (default 1,2)")
+    sp.add_argument("--threads", type=_int_list, default=[1, 2], help="thread counts (default 1,2)")
     sp.add_argument("--out", default="bench-out", help="folder for bench.json and the plots")
-    sp.add_argument("--repeats", type=int, default=5, help="timed builds after the warm-up (median)")
-    sp.add_argument("--trace-repeats", type=int, default=3, help="timed traces per ray set (median)")
+    sp.add_argument("--repeats", type=_positive_int, default=5, help="timed builds after the warm-up (median)")
+    sp.add_argument("--trace-repeats", type=_positive_int, default=3, help="timed traces per ray set (median)")
     sp.add_argument("--size", type=_size, default=(1024, 1024), help="primary rays: size x size (default 1024)")
     sp.add_argument("--no-memory", action="store_true", help="skip the peak-memory child processes")
     sp.add_argument("--view", choices=VIEWS, default="auto",
                     help="camera: inside the scene when it is a room (auto, default), always outside framing "
                          "the scene, or inside (error when the scene has no room)")
+    sp.add_argument("--queries", action="store_true",
+                    help="benchmark the queries instead (all hits, closest point, contains, refit) against Open3D, "
+                         "libigl and trimesh, plus the adversarial inside/outside set; uses the largest --threads")
+    sp.add_argument("--query-rays", type=int, default=250_000, help="rays for --queries' all hits (default 250000)")
+    sp.add_argument("--query-points", type=int, default=100_000,
+                    help="points for --queries' closest point and contains (default 100000)")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("methods", help="list the builders and their options")
@@ -322,12 +418,21 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _describe(exc: BaseException) -> str:
+    """One line for an error: OSErrors as 'path: reason', MemoryError said plainly."""
+    if isinstance(exc, MemoryError):
+        return "out of memory" + (f" ({exc})" if str(exc) else "") + "; try a smaller mesh, image or limit"
+    if isinstance(exc, OSError) and exc.strerror and exc.filename is not None:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc) or type(exc).__name__
+
+
 def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"bonsai-bvh: error: {exc}", file=sys.stderr)
+    except (ValueError, TypeError, OSError, MemoryError) as exc:
+        print(f"bonsai-bvh: error: {_describe(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("bonsai-bvh: interrupted", file=sys.stderr)

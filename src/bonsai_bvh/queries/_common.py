@@ -73,36 +73,68 @@ def check_nonneg(value, name: str, allow_inf: bool = True) -> float:
 
 # ---------------------------------------------------------------------------------------- tree order
 @kernel
-def _node_depths(first, count):
-    """Depth (root 0) of every binary node, by a walk from the root."""
+def _post_order(first, count):
+    """Post-order of the binary nodes (children before parents; each subtree a contiguous run
+    ending at its root), every node's depth (root 0) and subtree size."""
     n = first.shape[0]
+    post = np.empty(n, np.int32)
     depth = np.zeros(n, np.int32)
+    size = np.ones(n, np.int32)
     stack = np.empty(n + 1, np.int64)
+    opened = np.zeros(n, np.bool_)
     stack[0] = 0
     sp = 1
+    k = 0
     while sp > 0:
-        sp -= 1
-        i = stack[sp]
-        if count[i] == 0:
+        i = stack[sp - 1]
+        if count[i] == 0 and not opened[i]:
+            opened[i] = True
             c = first[i]
             depth[c] = depth[i] + 1
             depth[c + 1] = depth[i] + 1
-            stack[sp] = c
-            stack[sp + 1] = c + 1
+            stack[sp] = c + 1
+            stack[sp + 1] = c
             sp += 2
-    return depth
+            continue
+        sp -= 1
+        if count[i] == 0:
+            size[i] = 1 + size[first[i]] + size[first[i] + 1]
+        post[k] = i
+        k += 1
+    return post, depth, size
 
 
-def bottom_up_order(nodes):
-    """Nodes grouped by depth, deepest first: ``(order (N,) int32, starts (L+1,) int64)``; level
-    ``k`` is ``order[starts[k]:starts[k+1]]``. Every node comes after its children, and the nodes
-    of one level are independent (a ``prange`` per level)."""
-    depth = _node_depths(nodes.first, nodes.count)
-    order = np.argsort(-depth, kind="stable").astype(np.int32)
-    per = np.bincount(depth)[::-1]
-    starts = np.zeros(len(per) + 1, np.int64)
-    np.cumsum(per, out=starts[1:])
-    return order, starts
+class TreeSchedule:
+    """How to visit a binary tree bottom-up in parallel with one fork: the subtrees rooted at the
+    first depth that has at least ``MIN_SUBTREES`` nodes are processed in a ``prange`` (each a
+    contiguous run of the post-order), then the few nodes above them serially, in post-order.
+
+    Attributes
+    ----------
+    post : (N,) int32
+        Post-order of the nodes.
+    sub_start, sub_end : (K,) int64
+        Each subtree's run ``post[sub_start[k]:sub_end[k]]``.
+    top : (T,) int32
+        The nodes above the subtrees, children before parents.
+    """
+
+    MIN_SUBTREES = 256
+
+    def __init__(self, nodes):
+        post, depth, size = _post_order(nodes.first, nodes.count)
+        counts = np.bincount(depth)
+        deep = np.flatnonzero(counts >= self.MIN_SUBTREES)
+        cut = int(deep[0]) if deep.size else int(depth.max()) + 1
+        pos = np.empty(len(post), np.int64)
+        pos[post] = np.arange(len(post))
+        roots = np.flatnonzero(depth == cut)
+        end = pos[roots] + 1
+        order = np.argsort(end)
+        self.sub_end = np.ascontiguousarray(end[order])
+        self.sub_start = np.ascontiguousarray(self.sub_end - size[roots][order])
+        self.post = post
+        self.top = np.ascontiguousarray(post[depth[post] < cut])
 
 
 def owner_references(prim_ids: np.ndarray, n_faces: int) -> np.ndarray:

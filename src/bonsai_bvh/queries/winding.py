@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
-from ._common import BLOCK, bottom_up_order, chunks, owner_references
+from ._common import BLOCK, TreeSchedule, chunks, owner_references
 
 INV_4PI = 1.0 / (4.0 * np.pi)
 
@@ -52,162 +52,171 @@ class WindingData(NamedTuple):
     owned: np.ndarray
 
 
-@parallel_kernel
-def _winding_nodes(first, count, tri, owned, order, starts, center, normal, moment, radius, area, n_faces):
-    """Bottom-up over the levels of ``order``: moments of every node (see the module docstring)."""
-    for lvl in range(starts.shape[0] - 1):
-        for k in prange(starts[lvl], starts[lvl + 1]):
-            i = order[k]
-            cnt = count[i]
-            cx = 0.0
-            cy = 0.0
-            cz = 0.0
-            nx = 0.0
-            ny = 0.0
-            nz = 0.0
-            sa = 0.0
-            nf = 0
-            if cnt > 0:
-                gx = 0.0
-                gy = 0.0
-                gz = 0.0
-                for r in range(first[i], first[i] + cnt):
-                    if not owned[r]:
-                        continue
-                    e1x = np.float64(tri[r, 3]) - tri[r, 0]
-                    e1y = np.float64(tri[r, 4]) - tri[r, 1]
-                    e1z = np.float64(tri[r, 5]) - tri[r, 2]
-                    e2x = np.float64(tri[r, 6]) - tri[r, 0]
-                    e2y = np.float64(tri[r, 7]) - tri[r, 1]
-                    e2z = np.float64(tri[r, 8]) - tri[r, 2]
-                    ax = 0.5 * (e1y * e2z - e1z * e2y)
-                    ay = 0.5 * (e1z * e2x - e1x * e2z)
-                    az = 0.5 * (e1x * e2y - e1y * e2x)
-                    ar = np.sqrt(ax * ax + ay * ay + az * az)
-                    mx = (np.float64(tri[r, 0]) + tri[r, 3] + tri[r, 6]) / 3.0
-                    my = (np.float64(tri[r, 1]) + tri[r, 4] + tri[r, 7]) / 3.0
-                    mz = (np.float64(tri[r, 2]) + tri[r, 5] + tri[r, 8]) / 3.0
-                    nx += ax
-                    ny += ay
-                    nz += az
-                    cx += ar * mx
-                    cy += ar * my
-                    cz += ar * mz
-                    gx += mx
-                    gy += my
-                    gz += mz
-                    sa += ar
-                    nf += 1
-                if nf > 0:
-                    if sa > 0.0:
-                        cx /= sa
-                        cy /= sa
-                        cz /= sa
-                    else:
-                        cx = gx / nf
-                        cy = gy / nf
-                        cz = gz / nf
-                    for a in range(9):
-                        moment[i, a] = 0.0
-                    rad = 0.0
-                    for r in range(first[i], first[i] + cnt):
-                        if not owned[r]:
-                            continue
-                        e1x = np.float64(tri[r, 3]) - tri[r, 0]
-                        e1y = np.float64(tri[r, 4]) - tri[r, 1]
-                        e1z = np.float64(tri[r, 5]) - tri[r, 2]
-                        e2x = np.float64(tri[r, 6]) - tri[r, 0]
-                        e2y = np.float64(tri[r, 7]) - tri[r, 1]
-                        e2z = np.float64(tri[r, 8]) - tri[r, 2]
-                        a0 = 0.5 * (e1y * e2z - e1z * e2y)
-                        a1 = 0.5 * (e1z * e2x - e1x * e2z)
-                        a2 = 0.5 * (e1x * e2y - e1y * e2x)
-                        d0 = (np.float64(tri[r, 0]) + tri[r, 3] + tri[r, 6]) / 3.0 - cx
-                        d1 = (np.float64(tri[r, 1]) + tri[r, 4] + tri[r, 7]) / 3.0 - cy
-                        d2 = (np.float64(tri[r, 2]) + tri[r, 5] + tri[r, 8]) / 3.0 - cz
-                        moment[i, 0] += a0 * d0
-                        moment[i, 1] += a0 * d1
-                        moment[i, 2] += a0 * d2
-                        moment[i, 3] += a1 * d0
-                        moment[i, 4] += a1 * d1
-                        moment[i, 5] += a1 * d2
-                        moment[i, 6] += a2 * d0
-                        moment[i, 7] += a2 * d1
-                        moment[i, 8] += a2 * d2
-                        for j in range(3):
-                            qx = tri[r, 3 * j] - cx
-                            qy = tri[r, 3 * j + 1] - cy
-                            qz = tri[r, 3 * j + 2] - cz
-                            dd = np.sqrt(qx * qx + qy * qy + qz * qz)
-                            if dd > rad:
-                                rad = dd
-                    radius[i] = rad
-                else:
-                    radius[i] = -1.0
+@inline
+def _winding_node(i, first, count, tri, owned, center, normal, moment, radius, area, n_faces):
+    """Moments of node ``i`` (see the module docstring); its children are done."""
+    cnt = count[i]
+    cx = 0.0
+    cy = 0.0
+    cz = 0.0
+    nx = 0.0
+    ny = 0.0
+    nz = 0.0
+    sa = 0.0
+    nf = 0
+    if cnt > 0:
+        gx = 0.0
+        gy = 0.0
+        gz = 0.0
+        for r in range(first[i], first[i] + cnt):
+            if not owned[r]:
+                continue
+            e1x = np.float64(tri[r, 3]) - tri[r, 0]
+            e1y = np.float64(tri[r, 4]) - tri[r, 1]
+            e1z = np.float64(tri[r, 5]) - tri[r, 2]
+            e2x = np.float64(tri[r, 6]) - tri[r, 0]
+            e2y = np.float64(tri[r, 7]) - tri[r, 1]
+            e2z = np.float64(tri[r, 8]) - tri[r, 2]
+            ax = 0.5 * (e1y * e2z - e1z * e2y)
+            ay = 0.5 * (e1z * e2x - e1x * e2z)
+            az = 0.5 * (e1x * e2y - e1y * e2x)
+            ar = np.sqrt(ax * ax + ay * ay + az * az)
+            mx = (np.float64(tri[r, 0]) + tri[r, 3] + tri[r, 6]) / 3.0
+            my = (np.float64(tri[r, 1]) + tri[r, 4] + tri[r, 7]) / 3.0
+            mz = (np.float64(tri[r, 2]) + tri[r, 5] + tri[r, 8]) / 3.0
+            nx += ax
+            ny += ay
+            nz += az
+            cx += ar * mx
+            cy += ar * my
+            cz += ar * mz
+            gx += mx
+            gy += my
+            gz += mz
+            sa += ar
+            nf += 1
+        if nf > 0:
+            if sa > 0.0:
+                cx /= sa
+                cy /= sa
+                cz /= sa
             else:
-                lc = first[i]
-                ok0 = radius[lc] >= 0.0
-                ok1 = radius[lc + 1] >= 0.0
-                if not ok0 and not ok1:
-                    radius[i] = -1.0
-                else:
-                    gx = 0.0
-                    gy = 0.0
-                    gz = 0.0
-                    for ch in range(lc, lc + 2):
-                        if radius[ch] < 0.0:
-                            continue
-                        nf += n_faces[ch]
-                        sa += area[ch]
-                        nx += normal[ch, 0]
-                        ny += normal[ch, 1]
-                        nz += normal[ch, 2]
-                        cx += area[ch] * center[ch, 0]
-                        cy += area[ch] * center[ch, 1]
-                        cz += area[ch] * center[ch, 2]
-                        gx += n_faces[ch] * center[ch, 0]
-                        gy += n_faces[ch] * center[ch, 1]
-                        gz += n_faces[ch] * center[ch, 2]
-                    if sa > 0.0:
-                        cx /= sa
-                        cy /= sa
-                        cz /= sa
-                    else:
-                        cx = gx / nf
-                        cy = gy / nf
-                        cz = gz / nf
-                    for a in range(9):
-                        moment[i, a] = 0.0
-                    rad = 0.0
-                    for ch in range(lc, lc + 2):
-                        if radius[ch] < 0.0:
-                            continue
-                        s0 = center[ch, 0] - cx
-                        s1 = center[ch, 1] - cy
-                        s2 = center[ch, 2] - cz
-                        for a in range(3):
-                            na = normal[ch, a]
-                            moment[i, 3 * a] += moment[ch, 3 * a] + na * s0
-                            moment[i, 3 * a + 1] += moment[ch, 3 * a + 1] + na * s1
-                            moment[i, 3 * a + 2] += moment[ch, 3 * a + 2] + na * s2
-                        dd = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2) + radius[ch]
-                        if dd > rad:
-                            rad = dd
-                    radius[i] = rad
-            center[i, 0] = cx
-            center[i, 1] = cy
-            center[i, 2] = cz
-            normal[i, 0] = nx
-            normal[i, 1] = ny
-            normal[i, 2] = nz
-            area[i] = sa
-            n_faces[i] = nf
+                cx = gx / nf
+                cy = gy / nf
+                cz = gz / nf
+            for a in range(9):
+                moment[i, a] = 0.0
+            rad = 0.0
+            for r in range(first[i], first[i] + cnt):
+                if not owned[r]:
+                    continue
+                e1x = np.float64(tri[r, 3]) - tri[r, 0]
+                e1y = np.float64(tri[r, 4]) - tri[r, 1]
+                e1z = np.float64(tri[r, 5]) - tri[r, 2]
+                e2x = np.float64(tri[r, 6]) - tri[r, 0]
+                e2y = np.float64(tri[r, 7]) - tri[r, 1]
+                e2z = np.float64(tri[r, 8]) - tri[r, 2]
+                a0 = 0.5 * (e1y * e2z - e1z * e2y)
+                a1 = 0.5 * (e1z * e2x - e1x * e2z)
+                a2 = 0.5 * (e1x * e2y - e1y * e2x)
+                d0 = (np.float64(tri[r, 0]) + tri[r, 3] + tri[r, 6]) / 3.0 - cx
+                d1 = (np.float64(tri[r, 1]) + tri[r, 4] + tri[r, 7]) / 3.0 - cy
+                d2 = (np.float64(tri[r, 2]) + tri[r, 5] + tri[r, 8]) / 3.0 - cz
+                moment[i, 0] += a0 * d0
+                moment[i, 1] += a0 * d1
+                moment[i, 2] += a0 * d2
+                moment[i, 3] += a1 * d0
+                moment[i, 4] += a1 * d1
+                moment[i, 5] += a1 * d2
+                moment[i, 6] += a2 * d0
+                moment[i, 7] += a2 * d1
+                moment[i, 8] += a2 * d2
+                for j in range(3):
+                    qx = tri[r, 3 * j] - cx
+                    qy = tri[r, 3 * j + 1] - cy
+                    qz = tri[r, 3 * j + 2] - cz
+                    dd = np.sqrt(qx * qx + qy * qy + qz * qz)
+                    if dd > rad:
+                        rad = dd
+            radius[i] = rad
+        else:
+            radius[i] = -1.0
+    else:
+        lc = first[i]
+        ok0 = radius[lc] >= 0.0
+        ok1 = radius[lc + 1] >= 0.0
+        if not ok0 and not ok1:
+            radius[i] = -1.0
+        else:
+            gx = 0.0
+            gy = 0.0
+            gz = 0.0
+            for ch in range(lc, lc + 2):
+                if radius[ch] < 0.0:
+                    continue
+                nf += n_faces[ch]
+                sa += area[ch]
+                nx += normal[ch, 0]
+                ny += normal[ch, 1]
+                nz += normal[ch, 2]
+                cx += area[ch] * center[ch, 0]
+                cy += area[ch] * center[ch, 1]
+                cz += area[ch] * center[ch, 2]
+                gx += n_faces[ch] * center[ch, 0]
+                gy += n_faces[ch] * center[ch, 1]
+                gz += n_faces[ch] * center[ch, 2]
+            if sa > 0.0:
+                cx /= sa
+                cy /= sa
+                cz /= sa
+            else:
+                cx = gx / nf
+                cy = gy / nf
+                cz = gz / nf
+            for a in range(9):
+                moment[i, a] = 0.0
+            rad = 0.0
+            for ch in range(lc, lc + 2):
+                if radius[ch] < 0.0:
+                    continue
+                s0 = center[ch, 0] - cx
+                s1 = center[ch, 1] - cy
+                s2 = center[ch, 2] - cz
+                for a in range(3):
+                    na = normal[ch, a]
+                    moment[i, 3 * a] += moment[ch, 3 * a] + na * s0
+                    moment[i, 3 * a + 1] += moment[ch, 3 * a + 1] + na * s1
+                    moment[i, 3 * a + 2] += moment[ch, 3 * a + 2] + na * s2
+                dd = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2) + radius[ch]
+                if dd > rad:
+                    rad = dd
+            radius[i] = rad
+    center[i, 0] = cx
+    center[i, 1] = cy
+    center[i, 2] = cz
+    normal[i, 0] = nx
+    normal[i, 1] = ny
+    normal[i, 2] = nz
+    area[i] = sa
+    n_faces[i] = nf
+
+
+@parallel_kernel
+def _winding_nodes(first, count, tri, owned, post, sub_start, sub_end, top, center, normal, moment, radius, area,
+                   n_faces):
+    """Moments of every node: the subtrees of the schedule (``_common.TreeSchedule``) in parallel,
+    then the nodes above them."""
+    for s in prange(sub_start.shape[0]):
+        for k in range(sub_start[s], sub_end[s]):
+            _winding_node(post[k], first, count, tri, owned, center, normal, moment, radius, area, n_faces)
+    for k in range(top.shape[0]):
+        _winding_node(top[k], first, count, tri, owned, center, normal, moment, radius, area, n_faces)
 
 
 def winding_data(nodes, tri, prim_ids, n_faces: int) -> WindingData:
     """Node moments for the winding number of the tree ``nodes`` (binary) with leaf triangles ``tri``."""
     n = nodes.first.shape[0]
-    order, starts = bottom_up_order(nodes)
+    sch = TreeSchedule(nodes)
     owned = owner_references(prim_ids, n_faces)
     center = np.zeros((n, 3), np.float64)
     normal = np.zeros((n, 3), np.float64)
@@ -215,7 +224,8 @@ def winding_data(nodes, tri, prim_ids, n_faces: int) -> WindingData:
     radius = np.full(n, -1.0, np.float64)
     area = np.zeros(n, np.float64)
     nf = np.zeros(n, np.int64)
-    _winding_nodes(nodes.first, nodes.count, tri, owned, order, starts, center, normal, moment, radius, area, nf)
+    _winding_nodes(nodes.first, nodes.count, tri, owned, sch.post, sch.sub_start, sch.sub_end, sch.top, center, normal,
+                   moment, radius, area, nf)
     return WindingData(center, normal, moment, radius, owned)
 
 
