@@ -4,6 +4,8 @@ every triangle (widths 2, 4 and 8), and right by the independent float64 referen
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import scene_path
@@ -12,13 +14,16 @@ from reference import assert_hits_match, brute_force_closest, check_any_float64
 import bonsai_bvh
 from bonsai_bvh.rays import frame_scene, random_rays
 
-SCENES = ["bunny.obj.gz", "sibenik.ply.gz", "conference.ply.gz", "crytek_sponza.ply.gz"]
+DATA = Path(__file__).resolve().parent / "data"
+SCENES = ["bathroom_corner", "bunny.obj.gz", "sibenik.ply.gz", "conference.ply.gz", "crytek_sponza.ply.gz"]
+"""``bathroom_corner`` ships with the tests (tests/data, CC0): a real mesh even without ../shared."""
 METHODS = bonsai_bvh.methods()
 
 
 @pytest.fixture(scope="module", params=SCENES)
 def scene(request):
-    mesh = bonsai_bvh.load_mesh(scene_path(request.param))
+    path = DATA / "bathroom_corner.ply.gz" if request.param == "bathroom_corner" else scene_path(request.param)
+    mesh = bonsai_bvh.load_mesh(path)
     lo, hi = mesh.bounds()
     cam = frame_scene(lo, hi, 96, 96)
     o, d = cam.rays()
