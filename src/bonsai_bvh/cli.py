@@ -324,7 +324,7 @@ def cmd_bench(args) -> int:
 def _bench_queries(args) -> int:
     from .bench import queries
 
-    threads = max(int(t) for t in args.threads.split(","))
+    threads = max(args.threads)
     res = queries.run(_scene_paths(args.scenes), threads=threads, out_dir=args.out, repeats=args.trace_repeats,
                       n_rays=args.query_rays, n_points=args.query_points)
     print()
