@@ -65,8 +65,7 @@ def check_bvh(nodes, ref_lower, ref_upper, prim_ids, vertices, faces, max_leaf_s
     parents = np.zeros(n, np.int64)
     np.add.at(parents, first[inner], 1)
     np.add.at(parents, first[inner] + 1, 1)
-    if parents[0] != 0:
-        problems.append("the root is the child of another node")
+    # (the root cannot be a child: children are at index >= 1, checked above)
     wrong = np.flatnonzero(parents[1:] != 1) + 1
     if wrong.size:
         problems.append(f"{wrong.size} nodes are not the child of exactly one node (unreachable or shared), "
