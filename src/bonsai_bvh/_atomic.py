@@ -7,6 +7,7 @@ the permissions of any new file (``0o666`` less the umask), or keeps those of th
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -57,7 +58,10 @@ def write_atomic(path: str | os.PathLike[str], write: Callable[[BinaryIO], None]
     parent = path.parent
     tmp = None
     try:
-        parent.mkdir(parents=True, exist_ok=True)
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:  # a part of the folder path is a file
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path)) from None
         try:
             mode = stat.S_IMODE(os.stat(path).st_mode)
         except FileNotFoundError:

@@ -2,20 +2,21 @@
 pixels means higher cost"), and a PNG writer that needs no imaging library.
 
 ``render`` returns an ``(height, width, 3)`` uint8 array; ``write_png`` uses Pillow when it is
-installed and a small zlib encoder otherwise, and writes through a temporary file so that an
-interrupted write never leaves a truncated image behind.
+installed and a small zlib encoder otherwise; ``write_image`` writes the format the file's suffix
+names (PNG always, the others through Pillow). Both write through a temporary file so that an
+interrupted write never leaves a truncated image behind (``_atomic.write_atomic``: missing folders
+are created, the umask applies, errors name the image's path).
 """
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 
+from ._atomic import write_atomic
 from .rays import Camera, face_normals
 
 MODES = ("shaded", "depth", "heat")
@@ -86,29 +87,93 @@ def _png_bytes(image: np.ndarray) -> bytes:
             + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
 
 
-def write_png(path, image: np.ndarray) -> Path:
-    """Write an ``(h, w, 3)`` (or ``(h, w)``, ``(h, w, 4)``) uint8 image as PNG, atomically."""
-    path = Path(path)
+_OTHER_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".bmp", ".gif", ".tif", ".tiff", ".webp", ".ppm", ".tga")
+
+
+def _as_image(image) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 2:
         img = img[:, :, None]
-    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] not in (1, 3, 4):
-        raise ValueError(f"image must be a uint8 array of shape (h, w[, 1|3|4]), got {img.dtype} {img.shape}")
-    img = np.ascontiguousarray(img)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] not in (1, 3, 4) or 0 in img.shape:
+        raise ValueError(f"image must be a non-empty uint8 array of shape (h, w[, 1|3|4]), got {img.dtype} {img.shape}")
+    return np.ascontiguousarray(img)
+
+
+def write_png(path, image: np.ndarray) -> Path:
+    """Write an ``(h, w, 3)`` (or ``(h, w)``, ``(h, w, 4)``) uint8 image as PNG, atomically.
+
+    Raises ``ValueError`` for a file name ending in another image format's suffix (``.jpg`` ...:
+    use :func:`write_image`), ``OSError`` naming `path` when it cannot be written.
+    """
+    path = Path(path)
+    if path.suffix.lower() in _OTHER_IMAGE_SUFFIXES:
+        raise ValueError(f"{path}: write_png writes PNG, but the name ends in {path.suffix} (write_image writes "
+                         f"the format a suffix names)")
+    img = _as_image(image)
+
+    def write(fh):
         try:
             from PIL import Image
-
-            with os.fdopen(fd, "wb") as fh:
-                Image.fromarray(img[:, :, 0] if img.shape[2] == 1 else img).save(fh, format="PNG")
         except ImportError:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(_png_bytes(img))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+            fh.write(_png_bytes(img))
+            return
+        Image.fromarray(img[:, :, 0] if img.shape[2] == 1 else img).save(fh, format="PNG")
+
+    return write_atomic(path, write)
+
+
+def image_format(path) -> str:
+    """The image format :func:`write_image` writes for `path`'s suffix (``"PNG"``, ``"JPEG"`` ...).
+
+    Raises
+    ------
+    ValueError
+        For a suffix that names no format Pillow writes, or any suffix but ``.png`` without Pillow.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix == ".png":
+        return "PNG"
+    try:
+        from PIL import Image
+    except ImportError:
+        raise ValueError(f"{path}: writing {suffix or 'a file without a suffix'} needs Pillow "
+                         f"(pip install pillow); .png works without it") from None
+    Image.init()
+    fmt = Image.registered_extensions().get(suffix)
+    if fmt is None or fmt not in Image.SAVE:
+        known = sorted(e for e, f in Image.registered_extensions().items() if f in Image.SAVE)
+        raise ValueError(f"{path}: no image format for the suffix {suffix or '(none)'!r}; Pillow writes "
+                         f"{', '.join(known[:12])} ...")
+    return fmt
+
+
+def write_image(path, image: np.ndarray) -> Path:
+    """Write an image in the format its file name's suffix names, atomically.
+
+    ``.png`` is written with or without Pillow (see :func:`write_png`); any other suffix Pillow
+    knows (``.jpg``, ``.bmp``, ``.tif``, ``.webp`` ...) through Pillow, alpha dropped for formats
+    without it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    image : (h, w), (h, w, 1), (h, w, 3) or (h, w, 4) uint8
+
+    Raises
+    ------
+    ValueError
+        For an unknown suffix, a suffix other than ``.png`` without Pillow, or a bad image array.
+    OSError
+        Naming `path`, when it cannot be written.
+    """
+    path = Path(path)
+    fmt = image_format(path)
+    if fmt == "PNG":
+        return write_png(path, image)
+    img = _as_image(image)
+    from PIL import Image
+
+    pil = Image.fromarray(img[:, :, 0] if img.shape[2] == 1 else img)
+    if pil.mode == "RGBA" and fmt in ("JPEG", "BMP", "PPM"):
+        pil = pil.convert("RGB")
+    return write_atomic(path, lambda fh: pil.save(fh, format=fmt))
