@@ -1,0 +1,133 @@
+"""The mutants: one deliberate bug each, as text replacements in a copy of the package.
+
+Each mutant names the file (relative to ``src/bonsai_bvh``), the replacements (every ``old``
+string must occur exactly once, so a mutant goes stale loudly when the code moves on), the tests
+that should catch it, and why it is not equivalent. ``equivalent=True`` marks a mutant that cannot
+change any result, tree or work count (kept to document the decision; not run).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+TRACE = ["tests/test_interval.py", "tests/test_builders.py", "tests/test_adversarial.py", "tests/test_quality_pins.py"]
+BUILD = ["tests/test_quality_pins.py", "tests/test_builders.py", "tests/test_adversarial.py"]
+CHECK = ["tests/test_check.py", "tests/test_builders.py"]
+
+
+@dataclass(frozen=True)
+class Mutant:
+    name: str
+    file: str
+    edits: tuple  # ((old, new), ...)
+    tests: list = field(default_factory=lambda: list(TRACE))
+    why: str = ""
+    equivalent: bool = False
+
+
+MUTANTS = [
+    # ------------------------------------------------------------ traversal (the audit's survivors first)
+    Mutant("intersect ignores t_max", "traversal/wide.py",
+           (("    best_t = t_max\n    cull = widen(t_max, MARGIN)", "    best_t = np.float32(np.inf)\n    cull = np.float32(np.inf)"),
+            ("hit, t, u, v = watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)\n                if hit and t <= best_t:",
+             "hit, t, u, v = watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, np.float32(np.inf))\n"
+             "                if hit and t <= best_t:")),
+           why="t_max=0.5 returns a hit at t = 1"),
+    Mutant("occluded ignores t_min", "traversal/wide.py",
+           (("                hit, t, u, v = watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)\n                if hit:\n",
+             "                hit, t, u, v = watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, np.float32(-np.inf), t_max)\n                if hit:\n"),),
+           why="occluded on [2, 2.5] is True with hits only at 1 and 3"),
+    Mutant("closest slab <= made <", "traversal/wide.py", (("            if t0 <= e1[c]:", "            if t0 < e1[c]:"),),
+           why="boxes of zero length along the interval ([0, 0] from a surface) are skipped"),
+    Mutant("any-hit slab <= made <", "traversal/wide.py", (("            if t0 <= t1:", "            if t0 < t1:"),),
+           why="occluded on [0, 0] from a surface drops every hit"),
+    Mutant("children visited far first", "traversal/wide.py",
+           (("while j > 0 and hit_d[j - 1] > t0:", "while j > 0 and hit_d[j - 1] < t0:"),),
+           why="node visits +36 %, triangle tests +28 %, hits equal (the pins)"),
+    Mutant("no cull by the best hit", "traversal/wide.py",
+           (("        if st_t[sp] > cull:\n            continue\n", ""),),
+           why="more work per ray, hits equal (the pins)"),
+    Mutant("no widening of the box exit", "traversal/wide.py", (("    t1 = widen(t1, ROBUST)\n", ""),),
+           why="rays grazing a box face at its exit distance may lose the box"),
+    Mutant("no cull margin", "traversal/wide.py",
+           (("                        cull = widen(best_t, MARGIN)", "                        cull = best_t"),),
+           why="a near-tie in a box entered just after the best hit is lost"),
+    Mutant("any hit ignores its hits", "traversal/wide.py",
+           (("                if hit:\n                    return True, visits, tests\n",
+             "                if hit and t < t_min:\n                    return True, visits, tests\n"),),
+           why="occluded answers False for every ray"),
+    Mutant("per-ray bounds sliced per chunk", "traversal/__init__.py",
+           (("t_min[b:e], t_max[b:e], data.n_stack, BLOCK,\n                          out_t[b:e]",
+             "t_min[b:e], t_max[:e - b], data.n_stack, BLOCK,\n                          out_t[b:e]"),),
+           tests=["tests/test_interval.py"], why="every ray past the first chunk uses another ray's t_max"),
+    # ------------------------------------------------------------ the triangle test
+    Mutant("no sign-mix rejection", "traversal/triangle.py",
+           (("        if (u < F0 or v < F0 or w < F0) and (u > F0 or v > F0 or w > F0):\n            return False, F0, F0, F0\n        # u, v, w",
+             "        if u < F0 and v > F0 and w > F0 and u > F0:\n            return False, F0, F0, F0\n        # u, v, w"),),
+           why="hits outside the triangle"),
+    Mutant("closed interval made open at t_max", "traversal/triangle.py",
+           (("    if not (abs(t) < F32_INF) or t < t_min or t > t_max:", "    if not (abs(t) < F32_INF) or t < t_min or t >= t_max:"),),
+           why="asking again with t_max = hits.t loses the hit"),
+    Mutant("no float64 path for zero edge functions", "traversal/triangle.py",
+           (("    if u == F0 or v == F0 or w == F0:\n        hit, t, bu, bv, near = edges64",
+             "    if False:\n        hit, t, bu, bv, near = edges64"),),
+           why="tiny triangles (edge functions underflow float32) are missed"),
+    Mutant("no near-zero recomputation", "traversal/triangle.py", (("    if near:\n        t = plane_t(", "    if False:\n        t = plane_t("),),
+           why="a ray starting on a triangle hits it for one direction only"),
+    Mutant("no snap to zero on the plane", "traversal/triangle.py",
+           (("    if abs(num) <= bound:\n        return F0\n", ""),), why="t = 0 hits depend on the direction's sign"),
+    Mutant("non-finite t accepted", "traversal/triangle.py",
+           (("        if not (abs(t) < F32_INF):  # overflow", "        if False:  # overflow"),),
+           why="hits with t = inf on tiny or huge triangles"),
+    # ------------------------------------------------------------ layouts
+    Mutant("collapse opens the smallest child", "layouts/wide.py", (("                        if a > best_a:", "                        if a < best_a or best < 0:"),),
+           tests=["tests/test_quality_pins.py"], why="wide nodes of other children: more work per ray (the pins)"),
+    # ------------------------------------------------------------ cost model and builders
+    Mutant("leaf rule ignores the SAH", "kernels/sah.py",
+           (("    return leaf_cost(n, ci) <= split_cost(sum_an, area, ct, ci)", "    return True"),), tests=BUILD,
+           why="SAH +28-31 %, work per ray +70-87 % (the pins)"),
+    Mutant("split cost without C_t", "kernels/sah.py", (("    return ct + ci * sum_an / area", "    return ci * sum_an / area"),),
+           tests=BUILD, why="deeper trees (the pins)"),
+    Mutant("bin index + 1", "builders/binned.py", (("    x = int((c - cmin) * scale)\n", "    x = int((c - cmin) * scale) + 1\n"),),
+           tests=BUILD, why="SAH +0.3 % (the pins)"),
+    Mutant("binned sweep off by one bin", "builders/binned.py",
+           (("            cost = half_area32(lx, ly, lz, ux, uy, uz) * np.float32(nl) + rarea[a, j + 1]",
+             "            cost = half_area32(lx, ly, lz, ux, uy, uz) * np.float32(nl + 1) + rarea[a, j + 1]"),),
+           tests=BUILD, why="the SAH of the bins miscounted (the pins)"),
+    Mutant("sweep counts one reference too many", "builders/sweep.py",
+           (("        cost = areas[k - 1] * np.float32(k - b) + ", "        cost = areas[k - 1] * np.float32(k - b + 1) + "),),
+           tests=BUILD, why="SAH of the sweep's splits miscounted (the pins)"),
+    Mutant("sweep ties to the first split", "builders/sweep.py",
+           (("            if cost < best or off < best_off:", "            if cost < best:"),),
+           tests=["tests/test_adversarial.py"], why="10^5 copies of a triangle build a chain"),
+    Mutant("stable partition moves the wrong side", "builders/sweep.py",
+           (("            left += f\n            right += 1 - f\n", "            left += 1 - f\n            right += f\n"),),
+           tests=BUILD, why="the orders are scrambled: wrong boxes or wrong hits"),
+    Mutant("pruning threshold halved", "builders/bonsai.py", (("    thr = threshold * mean\n", "    thr = threshold * mean * 0.5\n"),),
+           tests=["tests/test_quality_pins.py", "tests/test_bonsai.py"], why="more mini-tree nodes opened (the pins)"),
+    Mutant("unsplit straddler to the dearer side", "builders/sbvh.py",
+           (("            d = WHOLE_LEFT if c_wl <= c_wr else WHOLE_RIGHT", "            d = WHOLE_LEFT if c_wl > c_wr else WHOLE_RIGHT"),),
+           tests=["tests/test_quality_pins.py", "tests/test_sbvh.py"], why="sbvh SAH +1-2 % (the pins)"),
+    Mutant("clip rounds inwards", "kernels/clip.py",
+           (("    return f + (abs(f) * ROUND_REL + mag * ROUND_MAG + ROUND_ABS)", "    return f - (abs(f) * ROUND_REL + mag * ROUND_MAG + ROUND_ABS)"),),
+           tests=["tests/test_sbvh.py", "tests/test_bonsais.py", "tests/test_presplit.py", "tests/test_builders.py"],
+           why="split pieces no longer contain their part of the triangle"),
+    Mutant("face boxes from two vertices", "kernels/aabb.py",
+           (("            upper[i, k] = max(va, max(vb, vc))", "            upper[i, k] = max(va, vb)"),), tests=CHECK,
+           why="boxes miss their triangle's third vertex: missed hits"),
+    # ------------------------------------------------------------ the checker and the boundaries
+    Mutant("check_bvh returns []", "metrics/check.py",
+           (("    problems: list[str] = []\n", "    problems: list[str] = []\n    return problems\n"),), tests=CHECK,
+           why="no problem is ever reported (all 353 tests passed)"),
+    Mutant("check ignores child boxes", "metrics/check.py",
+           (("        if not ok.all():\n            problems.append(f\"{int((~ok).sum())} child boxes", "        if False:\n            problems.append(f\"{int((~ok).sum())} child boxes"),),
+           tests=CHECK, why="a child sticking out of its parent goes unreported"),
+    Mutant("face index range off by one", "_validate.py", (("    if lo < 0 or hi >= n_vertices:", "    if lo < 0 or hi > n_vertices:"),),
+           tests=["tests/test_api.py"], why="a face naming vertex V reaches a kernel"),
+    Mutant("coordinate range unchecked", "_validate.py",
+           (("        ok = bool(np.abs(out).max() <= MAX_COORDINATE)  # False for NaN too", "        ok = bool(np.isfinite(out).all())"),),
+           tests=["tests/test_api.py"], why="coordinates beyond 1.8e18 reach the kernels"),
+    Mutant("leaf-range check off by one", "serialize.py",
+           (("(fi + count.astype(np.int64) > r)", "(fi + count.astype(np.int64) > r + 1)"),),
+           tests=["tests/test_serialize.py"], why="a file whose last leaf reads one reference past the end loads"),
+]
