@@ -99,3 +99,74 @@ def test_bonsai_quality_close_to_sweep():
     sweep = bonsai_bvh.build(v, f, method="sweep").sah()
     bonsai = bonsai_bvh.build(v, f, method="bonsai").sah()
     assert bonsai <= sweep * 1.10
+
+
+@pytest.mark.parametrize("method", ["bonsai", "bonsais"])
+def test_top_treelets_never_raise_the_sah_and_keep_the_hits(method):
+    v, f = mixed_mesh(seed=3)
+    plain = bonsai_bvh.build(v, f, method=method, mini_tree_size=64)
+    opt = bonsai_bvh.build(v, f, method=method, mini_tree_size=64, top_treelets=2)
+    assert opt.build_stats["top_treelets_replaced"] > 0
+    assert opt.check() == []
+    assert opt.sah() <= plain.sah() * (1 + 1e-9)
+    assert opt.n_references == plain.n_references and opt.nodes.count.shape == plain.nodes.count.shape
+    o, d = rays_at(v, 200, seed=5)
+    rt, rf, _, _ = brute_force_closest(v, f, o, d)
+    hits = opt.intersect(o, d)
+    np.testing.assert_array_equal(hits.face, rf)
+    np.testing.assert_array_equal(hits.t, rt)
+
+
+def test_treelet_optimum_on_small_trees():
+    """The treelet search is exact: on trees of at most 7 leaves one pass finds the binary tree of
+    least inner-node area, checked against every tree over the leaves (enumerated here)."""
+    from bonsai_bvh.builders.treelet import optimize
+    from bonsai_bvh.layouts.binary import BinaryNodes
+
+    def area(lo, hi):
+        d = np.maximum(hi.astype(np.float64) - lo, 0)
+        return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+
+    def best(boxes):  # least sum of inner areas over all binary trees on these boxes
+        if len(boxes) == 1:
+            return 0.0
+        lo = np.min([b[0] for b in boxes], 0)
+        hi = np.max([b[1] for b in boxes], 0)
+        n = len(boxes)
+        out = np.inf
+        for mask in range(1, 1 << (n - 1)):  # the last box always on the right
+            a = [boxes[i] for i in range(n) if mask >> i & 1]
+            b = [boxes[i] for i in range(n) if not mask >> i & 1]
+            out = min(out, best(a) + best(b))
+        return out + area(lo, hi)
+
+    rng = np.random.default_rng(4)
+    for n_leaves in (3, 5, 7):
+        for _ in range(5):
+            c = rng.random((n_leaves, 3)) * 10
+            lo = (c - rng.random((n_leaves, 3))).astype(np.float32)
+            hi = (c + rng.random((n_leaves, 3))).astype(np.float32)
+            # a chain: the worst kind of top tree
+            k = 2 * n_leaves - 1
+            L, U = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
+            first, count = np.zeros(k, np.int32), np.zeros(k, np.int32)
+            for i in range(n_leaves - 1):  # node 2i: inner, children 2i+1 (leaf i), 2i+2
+                first[2 * i] = 2 * i + 1
+                count[2 * i + 1] = 1
+                first[2 * i + 1] = i
+            count[k - 1] = 1
+            first[k - 1] = n_leaves - 1
+            for i in range(k - 1, -1, -1):
+                if count[i]:
+                    L[i], U[i] = lo[first[i]], hi[first[i]]
+                else:
+                    L[i] = np.minimum(L[first[i]], L[first[i] + 1])
+                    U[i] = np.maximum(U[first[i]], U[first[i] + 1])
+            (nl, nu, nf, nc), _ = optimize(BinaryNodes(L, U, first, count), 7, 1)
+            inner = nc == 0
+            got = sum(area(nl[i], nu[i]) for i in np.flatnonzero(inner))
+            assert sorted(nf[nc > 0].tolist()) == list(range(n_leaves))
+            for i in np.flatnonzero(inner):  # boxes are the unions of the children's
+                np.testing.assert_array_equal(nl[i], np.minimum(nl[nf[i]], nl[nf[i] + 1]))
+                np.testing.assert_array_equal(nu[i], np.maximum(nu[nf[i]], nu[nf[i] + 1]))
+            assert got == pytest.approx(best([(lo[i], hi[i]) for i in range(n_leaves)]), rel=1e-6)

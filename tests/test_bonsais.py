@@ -217,3 +217,31 @@ def test_allocation_counter_sees_the_build():
     assert out["heap_allocated_bytes"] >= b["allocated_bytes"]
     assert out["heap_peak_bytes"] >= b["peak_bytes"] - 66454 * 28
     assert out["heap_peak_bytes"] <= out["heap_allocated_bytes"]
+
+
+@pytest.mark.parametrize("method", SPLITTERS)
+@pytest.mark.parametrize("kw", [dict(partition_planes=8), dict(partition_planes=16, plane_levels=2, split_mode="mixed"),
+                                dict(partition_planes=4, growth=0.0, mini_tree_size=8),
+                                dict(huge_straddler=0.5), dict(huge_straddler=0.3, huge_mode="aside"),
+                                dict(shrink_one_sided=True, split_mode="mixed")])
+def test_partition_options_keep_trees_exact(method, kw):
+    """Binned candidate planes, the huge-straddler rules, one-piece shrinking and the mixed rule:
+    sound trees, every face covered, hits equal brute force."""
+    v, f = mixed_mesh(seed=7)
+    bvh = bonsai_bvh.build(v, f, method=method, **kw)
+    assert bvh.check() == []
+    assert bvh.n_references <= 2 * len(f)
+    o, d = rays_at(v, 200, seed=11)
+    rt, rf, _, _ = brute_force_closest(v, f, o, d)
+    hits = bvh.intersect(o, d)
+    np.testing.assert_array_equal(hits.face, rf)
+    np.testing.assert_array_equal(hits.t, rt)
+
+
+def test_huge_straddlers_kept_whole_on_the_stadium():
+    """huge_straddler=0.5: a straddler with more than half its group's box area stays whole (the
+    ground of a "teapot in a stadium" no longer widens the groups it would be cut into)."""
+    v, f = mixed_mesh(seed=1)
+    keep = bonsai_bvh.build(v, f, method="bonsais", huge_straddler=0.5, mini_tree_size=64)
+    assert keep.build_stats["huge_straddlers_kept"] > 0
+    assert keep.check() == []

@@ -152,6 +152,8 @@ class BonsaiOptions(BuildOptions):
                                       None, low_open=True)
     pruning_repeat: bool = option(False, "the authors' last variant: multiply the threshold by 0.4 until there "
                                   "are 10 times as many top-tree leaves as mini trees", "bool")
+    top_treelets: int = option(0, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
+                               "the top tree (0: the sweep's top tree as it is)", "int", 0, 16)
 
 
 @dataclass(frozen=True)
@@ -174,6 +176,11 @@ class BonsaiSOptions(BonsaiOptions):
     huge_mode: str = option("keep", "what huge_straddler does: 'keep' the straddler whole; 'aside': leave every "
                             "huge row out of the costs, always split huge straddlers, and give each huge row a "
                             "top-tree leaf of its own", "choice", None, None, choices=("keep", "aside"))
+    partition_planes: int = option(0, "candidate planes of the partition besides the midpoint: with k > 0 the "
+                                   "best of k object bins and of k spatial bins per axis, the cheapest outcome "
+                                   "wins (0: the midpoint only, the paper)", "int", 0, 64)
+    plane_levels: int = option(64, "partition_planes applies to the first this many levels of the partition "
+                               "(the midpoint below)", "int", 1, 64)
 
 
 @dataclass(frozen=True)
@@ -190,6 +197,8 @@ class SweepPreOptions(SweepOptions):
     huge_straddler: float = option(float("inf"), "as for bonsais", "float_inf", 0.0, None, low_open=True)
     shrink_one_sided: bool = option(False, "as for bonsais", "bool")
     huge_mode: str = option("keep", "as for bonsais", "choice", None, None, choices=("keep", "aside"))
+    partition_planes: int = option(0, "as for bonsais", "int", 0, 64)
+    plane_levels: int = option(64, "as for bonsais", "int", 1, 64)
 
 
 @dataclass(frozen=True)

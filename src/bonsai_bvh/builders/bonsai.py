@@ -265,7 +265,8 @@ def link_top_leaves(h_first, h_count, order, promoted, p_first, p_count, link):
 
 
 def top_tree(pool, promoted: np.ndarray, opts):
-    """Sweep SAH over the promoted nodes (one per leaf); returns ``(head_pool, link)``."""
+    """Sweep SAH over the promoted nodes (one per leaf), then ``opts.top_treelets`` passes of
+    treelet restructuring (``treelet.py``); returns ``((head_pool, link), treelets replaced)``."""
     k = promoted.shape[0]
     lo = np.ascontiguousarray(pool.lower[promoted])
     hi = np.ascontiguousarray(pool.upper[promoted])
@@ -277,13 +278,21 @@ def top_tree(pool, promoted: np.ndarray, opts):
     sweep_subtree(box, orders, 0, 0, k, topdown.START, *top, np.empty(k, np.float32), np.empty(k, np.uint8),
                   np.empty(k, np.int32), ct, ci, 1, 1)
     head_nodes, _, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
+    replaced = 0
+    if int(opts.top_treelets) > 0:
+        from .treelet import optimize
+
+        (h_lo, h_hi, h_fi, h_co), replaced = optimize(head_nodes, 7, int(opts.top_treelets))
+        from ..layouts.binary import BinaryNodes
+
+        head_nodes = BinaryNodes(h_lo, h_hi, h_fi, h_co)
     h_first = head_nodes.first.copy()
     h_count = head_nodes.count.copy()
     link = np.zeros(h_count.shape[0], np.bool_)
     link_top_leaves(h_first, h_count, orders[0], promoted, pool.first, pool.count, link)
     from ..layouts.binary import NodePool
 
-    return NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link
+    return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced
 
 
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
@@ -312,7 +321,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
         promoted = np.empty(k, np.int64)
         prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, promoted, np.zeros(0, np.uint8))
     with timer.phase("top tree"):
-        head = top_tree(pool, promoted, opts)
+        head, treelets = top_tree(pool, promoted, opts)
         free_slots(pool.count, deleted, promoted)
     sizes = groups[:, 1] - groups[:, 0]
     # every array of the build (the partition's, then the mini trees': pool, pruning marks and the
@@ -329,7 +338,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
              "mini_trees_pruned": int(deleted[roots].sum()),
-             "top_tree_leaves": int(k), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
+             "top_tree_leaves": int(k), "top_treelets_replaced": int(treelets), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
              **extra_stats, "peak_bytes": int(peak), "allocated_bytes": int(allocated)}
     return BuildResult(pool, -1, References(lower, upper, face), timer.phases, stats, head=head)
 

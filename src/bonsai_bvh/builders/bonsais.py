@@ -35,7 +35,8 @@ def partition_for(refs: References, geometry, opts, timer: PhaseTimer, refs_per_
     t = auto_mini_tree_size(n, refs_per_group) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
     with timer.phase("split partition"):
         part = split_partition(refs, geometry, t, float(opts.growth), float(opts.max_references), opts.split_mode,
-                               float(opts.huge_straddler), bool(opts.shrink_one_sided), opts.huge_mode == "aside")
+                               float(opts.huge_straddler), bool(opts.shrink_one_sided), opts.huge_mode == "aside", int(opts.partition_planes),
+                               int(opts.plane_levels))
     return part, t
 
 

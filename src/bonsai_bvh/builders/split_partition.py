@@ -55,6 +55,7 @@ from numba import prange
 from ..kernels.aabb import half_area
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
+from .sbvh import new_spatial_scratch, spatial_bins, spatial_sweep
 from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, midpoint_plane,
                             move_rows_up, partition_plane, rows_box, swap_rows, union_area)
 
@@ -83,13 +84,13 @@ def _box_of(lower, upper, r, out):
 
 
 @kernel
-def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, huge, shrink, aside, flags, boxes,
-                 out):
-    """Steps 1-4 for group ``[b, b + n)``; writes a row of decisions to ``out`` (``D_*`` columns):
-    the action (FINAL: at most ``t_max`` references, or centroids the midpoint cannot separate;
-    KEEP; SPLIT), axis, plane (doubled), the references a split adds, the right set's size after
-    the action, the two costs, the straddlers kept whole for being huge and the one-piece
-    straddlers shrunk. For a SPLIT, ``flags[r]`` says which straddlers are split.
+def evaluate_plane(lower, upper, face, vertices, faces, b, n, axis, plane2, mode, huge, shrink, aside, flags, boxes,
+                   out):
+    """Steps 2-4 for group ``[b, b + n)`` at the plane ``x[axis] = plane2 / 2``; writes a row of
+    decisions to ``out`` (``D_*`` columns): the action (FINAL: the plane does not separate the
+    centroids; KEEP; SPLIT), axis, plane (doubled), the references a split adds, the right set's
+    size after the action, the two costs, the straddlers kept whole for being huge and the
+    one-piece straddlers shrunk. For a SPLIT, ``flags[r]`` says which straddlers are split.
 
     ``mode``: ``MODE_ALL`` splits every straddler or none; ``MODE_PER_REFERENCE`` decides each
     straddler on its own (its two parts grow the sides' disjoint boxes less than its whole box
@@ -105,11 +106,6 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
     for k in range(N_DEC):
         out[k] = 0.0
     out[D_ACTION] = FINAL
-    if n <= t_max:
-        return
-    axis, plane2 = midpoint_plane(cb)
-    if axis < 0:
-        return
     p = plane2 * np.float32(0.5)
     dl, dr, ol, orr, sl, sr, ml, mr = (boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5],
                                        boxes[6], boxes[7])
@@ -306,15 +302,113 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
     out[D_RIGHT] = n_dr + n_or
 
 
+@kernel
+def object_plane(lower, upper, b, n, cb, k, bins, counts):
+    """The cheapest of the ``k - 1`` inner boundaries of ``k`` equal centroid bins per axis (binned
+    SAH of the plain object split, Wald 2007): ``(axis, plane2, cost)``, axis -1 when none
+    separates the centroids. ``bins (k, 6)`` float32 and ``counts (k,)`` are scratch."""
+    best = np.inf
+    best_axis = -1
+    best_plane = np.float32(0)
+    rb = np.empty(6, np.float32)
+    lb = np.empty(6, np.float32)
+    for a in range(3):
+        ext = cb[3 + a] - cb[a]
+        if not ext > 0:
+            continue
+        scale = np.float32(k) / ext
+        for j in range(k):
+            clear_bounds(bins[j])
+            counts[j] = 0
+        for r in range(b, b + n):
+            x = (lower[r, a] + upper[r, a] - cb[a]) * scale
+            j = 0 if not x > 0 else (k - 1 if x >= k - 1 else int(x))
+            counts[j] += 1
+            grow_box(bins[j], lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+        for j in range(1, k):  # boundary j: bins [0, j) left
+            clear_bounds(lb)
+            clear_bounds(rb)
+            nl = 0
+            for i in range(j):
+                nl += counts[i]
+                grow_box(lb, bins[i, 0], bins[i, 1], bins[i, 2], bins[i, 3], bins[i, 4], bins[i, 5])
+            for i in range(j, k):
+                grow_box(rb, bins[i, 0], bins[i, 1], bins[i, 2], bins[i, 3], bins[i, 4], bins[i, 5])
+            if nl == 0 or nl == n:
+                continue
+            cost = box_area(lb) * nl + box_area(rb) * (n - nl)
+            if cost < best:
+                best = cost
+                best_axis = a
+                best_plane = cb[a] + ext * (np.float32(j) / np.float32(k))
+    return best_axis, best_plane, best
+
+
+@kernel
+def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, huge, shrink, aside, n_planes, flags,
+                 boxes, out, trial):
+    """Steps 1-4 for group ``[b, b + n)``: FINAL when it holds at most ``t_max`` references;
+    otherwise the candidate planes are evaluated (:func:`evaluate_plane`) and the cheapest
+    outcome wins (``min(cost_keep, cost_split)``, the sides' ``A N`` sums): Bonsai's midpoint of
+    the widest centroid axis, and with ``n_planes > 0`` the best of ``n_planes`` object bins over
+    the centroid bounds and the best of ``n_planes`` spatial bins over the group's box (triangles
+    clipped into the bins, as the SBVH's spatial splits; ``sbvh.spatial_bins``). ``trial`` is a
+    scratch row like ``out``."""
+    for k in range(N_DEC):
+        out[k] = 0.0
+    out[D_ACTION] = FINAL
+    if n <= t_max:
+        return
+    cand_axis = np.full(3, -1, np.int64)
+    cand_plane = np.zeros(3, np.float32)
+    cand_axis[0], cand_plane[0] = midpoint_plane(cb)
+    if n_planes > 0:
+        bins = np.empty((n_planes, 6), np.float32)
+        counts = np.empty(n_planes, np.int64)
+        oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
+        cand_axis[1] = oa
+        cand_plane[1] = op
+        gb = np.empty(6, np.float32)
+        rows_box(lower, upper, b, b + n, gb)
+        sscratch = new_spatial_scratch(n_planes)
+        spatial_bins(lower, upper, face, faces, vertices, b, b + n, gb[:3], gb[3:], n_planes, sscratch,
+                     np.int32(-1))
+        sa, sk, _ = spatial_sweep(n, n_planes, sscratch)
+        if sa >= 0:
+            cand_axis[2] = sa
+            cand_plane[2] = sscratch[3][sa, sk] * np.float32(2)
+    best = np.inf
+    best_c = -1
+    last = -1
+    for c in range(3):
+        if cand_axis[c] < 0:
+            continue
+        evaluate_plane(lower, upper, face, vertices, faces, b, n, cand_axis[c], cand_plane[c], mode, huge, shrink,
+                       aside, flags, boxes, trial)
+        last = c
+        if trial[D_ACTION] == FINAL:
+            continue
+        cost = trial[D_SPLIT] if trial[D_ACTION] == SPLIT else trial[D_KEEP]
+        if cost < best:
+            best = cost
+            best_c = c
+            for k in range(N_DEC):
+                out[k] = trial[k]
+    if best_c >= 0 and best_c != last:  # the flags are those of the last plane evaluated: redo the best
+        evaluate_plane(lower, upper, face, vertices, faces, b, n, cand_axis[best_c], cand_plane[best_c], mode, huge,
+                       shrink, aside, flags, boxes, out)
+
+
 @parallel_kernel
-def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, aside, flags,
-                 out):
+def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, aside, n_planes,
+                 flags, out):
     """``decide_group`` for every group ``(b, n, cap)`` of a level (in one segment); ``out`` gets
     one row of ``N_DEC`` decisions per group."""
     for g in prange(groups.shape[0]):
         boxes = np.empty((10, 6), np.float32)
+        trial = np.empty(N_DEC, np.float64)
         decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups_cb[g], t_max, mode,
-                     huge, shrink, aside, flags, boxes, out[g])
+                     huge, shrink, aside, n_planes, flags, boxes, out[g], trial)
 
 
 @kernel
@@ -539,7 +633,8 @@ def _segment(rows: int, ledger: _Ledger):
 
 
 def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
-                    huge: float = np.inf, shrink: bool = False, aside: bool = False) -> Partition:
+                    huge: float = np.inf, shrink: bool = False, aside: bool = False, n_planes: int = 0,
+                    plane_levels: int = 1 << 30) -> Partition:
     """Run the SAH guided split partition over ``refs`` until groups hold at most ``t_max``
     references (see the module docstring); ``mode``, ``huge`` and ``shrink`` as in
     :func:`decide_group` (``mode`` a key of ``MODES``, or True / False for per_reference / all)."""
@@ -571,7 +666,8 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             lo, hi, fc, fl = segs[s]
             sub = np.empty((idx.size, N_DEC), np.float64)
             decide_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
-                         np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), bool(aside), fl, sub)
+                         np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), bool(aside),
+                         int(n_planes) if levels <= plane_levels else 0, fl, sub)
             dec[idx] = sub
         action = dec[:, D_ACTION].astype(np.int64)
         extra = dec[:, D_EXTRA].astype(np.int64)
