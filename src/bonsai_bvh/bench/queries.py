@@ -17,7 +17,8 @@ Per scene (a real mesh; a binned tree, ``threads`` threads for every library):
   speed and the share of equal answers are recorded there.
 * **refit**: the mesh deformed by a smooth wave of amplitude 1 % of the diagonal (a new phase per
   run); ``refit`` (including the layout it re-derives for the next trace) against a rebuild with
-  the same method, medians of ``repeats``, and the SAH ratio the refit reports.
+  the same method and the same layout derived (and the build alone), medians of ``repeats``, and
+  the SAH ratio the refit reports.
 
 And an **adversarial set** for inside/outside with known answers: points on a lattice aligned with
 the vertices and edges of an axis-aligned box and of an integer octahedron (rays along an axis
@@ -332,10 +333,16 @@ def bench_scene(path: str, threads: int = 2, n_rays: int = 250_000, n_points: in
         for mv in moved[1:]:
             t0 = time.perf_counter()
             reps.append(b.refit(mv, n_threads=threads))
+            b.intersect(o[:1], d[:1], n_threads=threads)  # whatever the tracer still has to derive
             ts.append(time.perf_counter() - t0)
         rebuild = _median(lambda: build(moved[-1], f, method=m, n_threads=threads), repeats)
-        rows.append({"method": m, "refit_seconds": float(np.median(ts)), "rebuild_seconds": rebuild,
-                     "rebuild_over_refit": rebuild / float(np.median(ts)), "sah_ratio": reps[-1]["sah_ratio"]})
+        # like for like: until the first ray can be traced (a new tree derives its traced layout then)
+        rebuild_layout = _median(lambda: build(moved[-1], f, method=m, n_threads=threads).intersect(
+            o[:1], d[:1], n_threads=threads), repeats)
+        refit_s = float(np.median(ts))
+        rows.append({"method": m, "refit_seconds": refit_s, "rebuild_seconds": rebuild,
+                     "rebuild_with_layout_seconds": rebuild_layout, "rebuild_over_refit": rebuild_layout / refit_s,
+                     "sah_ratio": reps[-1]["sah_ratio"]})
         log(f"  refit {rows[-1]}")
     out["refit"] = rows
     return out
@@ -378,9 +385,10 @@ def table(res: dict) -> str:
                      + (f"; Open3D occupancy {k['open3d_seconds']:.3f} s (x{k['speedup_vs_open3d']:.2f})"
                         if "open3d_seconds" in k else ""))
         for r in sc["refit"]:
-            lines.append(f"  refit {r['method']}: {r['refit_seconds'] * 1e3:.1f} ms, rebuild "
-                         f"{r['rebuild_seconds'] * 1e3:.1f} ms (x{r['rebuild_over_refit']:.1f}), SAH ratio "
-                         f"{r['sah_ratio']:.3f}")
+            lines.append(f"  refit {r['method']}: {r['refit_seconds'] * 1e3:.1f} ms; rebuild "
+                         f"{r['rebuild_seconds'] * 1e3:.1f} ms, with the traced layout "
+                         f"{r['rebuild_with_layout_seconds'] * 1e3:.1f} ms (x{r['rebuild_over_refit']:.1f}); "
+                         f"SAH ratio {r['sah_ratio']:.3f}")
     lines.append("adversarial inside/outside (wrong signs):")
     for r in res["adversarial"]:
         lines.append(f"  {r['case']}: {r['points']} points; ours winding {r['ours_winding_wrong']}, parity "
