@@ -1,12 +1,14 @@
 """Per-ray and per-point functions for your own ``@numba.njit`` code.
 
 ``bvh.query_data(width)`` returns a :class:`QueryData` (a named tuple of arrays that Numba passes
-as a tuple); the functions below take it and one ray or point as scalars, and compile into the
-caller (they are inlined at the Numba IR level). They give exactly what the batch methods give:
-``closest_hit`` is ``BVH.intersect``'s traversal (``traversal/wide.py``), ``any_hit`` is
-``BVH.occluded``'s, ``closest_point`` is ``BVH.closest_point``'s. Each call allocates its
-traversal stack (a few hundred bytes); directions must be non-zero and everything finite (the
-batch methods check this; these do not).
+as a tuple); the functions below take it and one ray or point as scalars. They are compiled
+kernels of their own, with this package's settings (so a zero direction component is an infinite
+inverse, not the ``ZeroDivisionError`` of Numba's default error model), called from your code.
+They give exactly what the batch methods give: ``closest_hit`` and ``any_hit`` are the scalar
+traversals of ``traversal/wide.py`` (whose hits are ``BVH.intersect``'s and ``BVH.occluded``'s),
+``closest_point`` is ``BVH.closest_point``'s. Each call allocates its traversal stack (a few
+hundred bytes); directions must be non-zero and everything finite (the batch methods check this;
+these do not).
 
 Example::
 
