@@ -848,3 +848,26 @@ def test_off_blank_lines_and_comments_between_rows(tmp_path):
     text = "OFF\n502 500 0\n" + "".join(f"{i} {i % 7} 0\n" for i in range(502)) + rows
     mesh = load_mesh(write(tmp_path / "c.off", text))
     np.testing.assert_array_equal(mesh.faces, np.arange(500)[:, None] + np.arange(3))
+
+
+def test_float_indices_are_whole_and_in_range(tmp_path):
+    """Found by the mesh fuzzer: an OFF index of 1e308 or inf was cast to int64 (undefined value,
+    a RuntimeWarning, caught only later as out of range), and an ASCII PLY whose face lists vary
+    in length (or sit beside a float property) truncated an index of 1.5 to 1 without a word."""
+    import warnings
+
+    tri = "0 0 0\n1 0 0\n0 1 0\n1 1 0\n"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for bad in ("1e308", "inf", "-inf", "1.5", "1e16"):
+            with pytest.raises(MeshLoadError, match="is not an integer"):
+                load_mesh(write(tmp_path / "i.off", f"OFF\n4 1 0\n{tri}3 0 {bad} 2\n"))
+            with pytest.raises(MeshLoadError, match="is not an integer"):
+                load_mesh(write(tmp_path / "q.off", f"OFF\n4 2 0\n{tri}3 0 1 2\n4 0 1 3 {bad}\n"))
+        head = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+                "element face 2\nproperty list uchar int vertex_indices\n{}end_header\n" + tri)
+        for extra, rows in (("", "3 0 1.5 2\n4 0 1 3 2\n"), ("property float q\n", "3 0 1.5 2 0.5\n3 0 1 2 0.5\n")):
+            with pytest.raises(MeshLoadError, match="is not an integer"):
+                load_mesh(write(tmp_path / "f.ply", head.format(extra) + rows))
+        ok = load_mesh(write(tmp_path / "g.ply", head.format("property float q\n") + "3 0 1 2 0.5\n3 1 3 2 1.5\n"))
+        np.testing.assert_array_equal(ok.faces, [[0, 1, 2], [1, 3, 2]])

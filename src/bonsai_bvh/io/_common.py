@@ -21,6 +21,7 @@ __all__ = [
     "describe_token",
     "scan_lines",
     "select_lines",
+    "whole_indices",
 ]
 
 _NUMBER = re.compile(rb"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(nan|inf|infinity)", re.I)
@@ -74,6 +75,26 @@ def parse_numbers(text: bytes, dtype: type | np.dtype, what: str) -> np.ndarray:
         if not ok:
             raise FormatError(f"{what}: {describe_token(token)} is not a number") from None
     raise FormatError(f"{what}: could not parse the numbers") from None
+
+
+def whole_indices(values: np.ndarray, what: str) -> np.ndarray:
+    """Numbers parsed as floats that must be integers (indices, counts), as int64.
+
+    Refuses fractions, non-finite values and magnitudes over 2**53 (where a float64 is no
+    longer exact), so that the cast never truncates or overflows silently.
+
+    Raises
+    ------
+    FormatError
+        Naming `what` and the first bad value.
+    """
+    values = np.asarray(values, np.float64)
+    bad = ~(np.isfinite(values) & (np.abs(values) <= 2.0**53))
+    if not bad.any():
+        bad = values != np.round(values)
+    if bad.any():
+        raise FormatError(f"{what}: {describe_token(repr(float(values[bad][0])).encode())} is not an integer")
+    return values.astype(np.int64)
 
 
 def token_starts(text: bytes) -> np.ndarray:

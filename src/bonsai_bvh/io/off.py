@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ._common import (FormatError, describe_token, fan_triangulate, parse_numbers, scan_lines, select_lines,
-                      token_counts)
+                      token_counts, whole_indices)
 
 __all__ = ["parse_off"]
 
@@ -63,10 +63,8 @@ def _uniform_faces(flat: np.ndarray, counts: np.ndarray, nf: int, limits) -> np.
     size = int(size)
     if limits is not None:
         limits.check_triangles(nf * (size - 2), "the faces")
-    corners = table[:, 1 : 1 + size]
-    if not np.array_equal(corners, np.round(corners)):
-        raise FormatError("a face index is not an integer")
-    return fan_triangulate(np.full(nf, size, np.int64), corners.astype(np.int64).reshape(-1), limits)
+    corners = whole_indices(table[:, 1 : 1 + size], "a face index")
+    return fan_triangulate(np.full(nf, size, np.int64), corners.reshape(-1), limits)
 
 
 def parse_off(data: bytes, path: Path, limits=None) -> tuple[np.ndarray, np.ndarray]:
@@ -141,12 +139,10 @@ def parse_off(data: bytes, path: Path, limits=None) -> tuple[np.ndarray, np.ndar
     bad = np.flatnonzero(sizes + 1 > counts)
     if bad.size:
         raise FormatError(f"face line {bad[0] + 1} has fewer indices than its count says")
-    sizes = sizes.astype(np.int64)
+    sizes = whole_indices(sizes, "a face corner count")
     if limits is not None:
         limits.check_triangles(int(np.maximum(sizes - 2, 0).sum()), "the faces")
     row = np.repeat(np.arange(nf), sizes)
     within = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    corners = flat[starts[row] + 1 + within]
-    if not np.array_equal(corners, np.round(corners)):
-        raise FormatError("a face index is not an integer")
-    return vertices, fan_triangulate(sizes, corners.astype(np.int64), limits)
+    corners = whole_indices(flat[starts[row] + 1 + within], "a face index")
+    return vertices, fan_triangulate(sizes, corners, limits)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import FormatError, fan_triangulate, parse_numbers, token_starts
+from ._common import FormatError, fan_triangulate, parse_numbers, token_starts, whole_indices
 
 __all__ = ["parse_ply"]
 
@@ -273,10 +273,7 @@ def _parse_table(text: bytes, dtype, what: str) -> np.ndarray:
         try:
             return parse_numbers(text, np.int64, what)
         except FormatError:  # e.g. "3.0" in an integer column: accept whole numbers
-            values = parse_numbers(text, np.float64, what)
-            if not np.array_equal(values, np.round(values)):
-                raise FormatError(f"{what}: a value of an integer property is not whole") from None
-            return values.astype(np.int64)
+            return whole_indices(parse_numbers(text, np.float64, what), f"{what}: a value of an integer property")
     return parse_numbers(text, dtype, what)
 
 
@@ -384,4 +381,7 @@ def parse_ply(data: bytes, path: Path, limits=None) -> tuple[np.ndarray, np.ndar
     if face is None or not face.count:
         return vertices, np.zeros((0, 3), np.int64)
     lists: _ListColumn = columns["face"][index_name]
-    return vertices, fan_triangulate(lists.counts, lists.flat.astype(np.int64), limits)
+    flat = lists.flat
+    # ASCII rows parsed as floats (a float property beside the list, or list lengths that vary)
+    flat = whole_indices(flat, "a face index") if flat.dtype.kind == "f" else flat.astype(np.int64)
+    return vertices, fan_triangulate(lists.counts, flat, limits)
