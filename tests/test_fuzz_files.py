@@ -33,8 +33,14 @@ def test_npz_fuzzer_short_run():
 
 @pytest.mark.parametrize("name", sorted(corpus.MANIFEST))
 def test_hostile_corpus(name):
+    """Each file of tests/data/hostile raises its error, naming nothing outside, without a
+    RuntimeWarning from the library on the way."""
+    import warnings
+
     _, _, kind, pattern = corpus.MANIFEST[name]
-    exc = corpus.replay(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        exc = corpus.replay(name)
     assert type(exc).__name__ == kind, f"{name}: {exc!r}"
     assert re.search(pattern, str(exc)), str(exc)
     assert "bvh_v1" not in str(exc) and "bathroom" not in str(exc) and "passwd" not in str(exc)

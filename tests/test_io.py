@@ -871,3 +871,18 @@ def test_float_indices_are_whole_and_in_range(tmp_path):
                 load_mesh(write(tmp_path / "f.ply", head.format(extra) + rows))
         ok = load_mesh(write(tmp_path / "g.ply", head.format("property float q\n") + "3 0 1 2 0.5\n3 1 3 2 1.5\n"))
         np.testing.assert_array_equal(ok.faces, [[0, 1, 2], [1, 3, 2]])
+
+
+def test_gltf_huge_transforms_are_refused_quietly(tmp_path):
+    """Found by the long fuzz run: node matrices of 1e308 overflowed while the node graph was
+    composed (a RuntimeWarning) before the non-finite vertices were refused."""
+    import warnings
+
+    doc = dag_gltf(2, fanout=1)
+    doc["nodes"][0]["matrix"] = [1e308, 0, 0, 0, 0, 1e308, 0, 0, 0, 0, 1e308, 0, 0, 0, 0, 1]
+    doc["nodes"][1]["scale"] = [1e308, 1e308, 1e308]
+    doc["nodes"][1]["rotation"] = [1e308, 1e308, 0, 1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(MeshLoadError, match="non-finite"):
+            load_mesh(write(tmp_path / "huge.gltf", json.dumps(doc)))

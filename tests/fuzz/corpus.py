@@ -36,6 +36,7 @@ MANIFEST = {
     "gltf_zero_accessor.gltf": ("mesh", {}, "MeshLimitError", r"accessor 0 .* past max_bytes"),
     "bomb.obj.gz": ("mesh", {"max_bytes": 1 << 20}, "MeshLimitError", r"max_bytes=1,048,576"),
     "ply_huge_count.ply": ("mesh", {}, "MeshLoadError", r"header says 1000000000000 vertex rows"),
+    "gltf_overflow_matrix.gltf": ("mesh", {}, "MeshLoadError", r"non-finite"),
     "off_inf_index.off": ("mesh", {}, "MeshLoadError", r"a face index: 'inf' is not an integer"),
     "ply_fraction_index.ply": ("mesh", {}, "MeshLoadError", r"'1.5' is not an integer"),
     "npz_huge_header.npz": ("npz", {}, "BVHFileError", r"array vertices declares shape \(1000000000000, 3\)"),
@@ -77,11 +78,24 @@ def _small_tree():
 
 
 def _npz_arrays(bvh) -> dict:
+    """The arrays of a saved tree, with the measured times zeroed so that the files come out the same."""
     import tempfile
+
+    from bonsai_bvh import serialize
 
     with tempfile.TemporaryDirectory() as tmp:
         with np.load(bvh.save(Path(tmp) / "t.npz")) as z:
-            return {k: z[k] for k in z.files}
+            arrays = {k: z[k] for k in z.files}
+    meta = json.loads(bytes(arrays["meta"]).decode())
+    meta["build_seconds"] = 0.0
+    meta["phases"] = {k: 0.0 for k in meta["phases"]}
+    meta["sha256"] = serialize._digest(arrays)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    return arrays
+
+
+def _entry(name: str) -> zipfile.ZipInfo:
+    return zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
 
 
 def _npz_write(path: Path, arrays: dict, digest: bool = True, compression=zipfile.ZIP_STORED) -> None:
@@ -96,7 +110,7 @@ def _npz_write(path: Path, arrays: dict, digest: bool = True, compression=zipfil
         for k, a in arrays.items():
             b = io.BytesIO()
             np.save(b, np.asarray(a), allow_pickle=False)
-            z.writestr(f"{k}.npy", b.getvalue())
+            z.writestr(_entry(f"{k}.npy"), b.getvalue(), compress_type=compression)
 
 
 def write(folder: Path = FOLDER) -> None:
@@ -125,9 +139,14 @@ def write(folder: Path = FOLDER) -> None:
     zeros["accessors"].append({"bufferView": 0, "componentType": 5121, "count": 3, "type": "SCALAR"})
     zeros["meshes"][0]["primitives"][0]["indices"] = 1
     put("gltf_zero_accessor.gltf", zeros)
-    put("bomb.obj.gz", gzip.compress(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 3\n" * (1 << 20), 9))
+    put("bomb.obj.gz", gzip.compress(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 3\n" * (1 << 20), 9, mtime=0))
     put("ply_huge_count.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\nproperty float x\n"
                               b"property float y\nproperty float z\nend_header\n" + b"\0" * 64)
+    huge = _gltf(_data_uri())
+    huge["scenes"] = [{"nodes": [0]}]
+    huge["nodes"] = [{"children": [1], "matrix": [1e308, 0, 0, 0, 0, 1e308, 0, 0, 0, 0, 1e308, 0, 0, 0, 0, 1]},
+                     {"mesh": 0, "scale": [1e308, 1e308, 1e308]}]
+    put("gltf_overflow_matrix.gltf", huge)
     put("off_inf_index.off", b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n4 0 1 3 inf\n")
     put("ply_fraction_index.ply", b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
                                   b"property float z\nelement face 2\nproperty list uchar int vertex_indices\n"
@@ -143,7 +162,7 @@ def write(folder: Path = FOLDER) -> None:
                 np.lib.format.write_array_header_1_0(h, {"descr": "<f4", "fortran_order": False,
                                                          "shape": (10**12, 3)})
                 blob = h.getvalue() + blob[blob.index(b"\n") + 1 :]
-            z.writestr(f"{k}.npy", blob)
+            z.writestr(_entry(f"{k}.npy"), blob)
     _npz_write(folder / "npz_lzma.npz", arrays, digest=False, compression=zipfile.ZIP_LZMA)
     a = dict(arrays)
     inner = np.flatnonzero(a["node_count"] == 0)[1]

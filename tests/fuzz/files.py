@@ -4,8 +4,9 @@ Each case is a folder ``<case>/scene/`` holding the entry file and whatever it r
 secret files beside ``scene/`` (``<case>/secret.bin``, ``<case>/secret.obj``, coordinates found
 nowhere else). A case passes when ``load_mesh`` returns a valid mesh (dtypes, index ranges,
 finite, at most ``max_triangles``) holding no secret coordinate, or raises ``MeshLoadError`` (or
-``FileNotFoundError`` for a missing file inside the folder) whose message does not name a
-secret file. Anything else is a finding: another exception, a broken invariant, a secret read.
+``FileNotFoundError`` for a missing file inside the folder) with the same message when the
+secret files are removed. Anything else is a finding: another exception, a broken invariant, a
+secret read, an outcome that tells whether a file outside exists, a library RuntimeWarning.
 
 Mutations, stacked one to three at a time: ``flip`` (bits), ``splice`` (insert, delete,
 overwrite bytes), ``truncate``, ``repeat`` (a slice copied many times), ``number`` (a numeric
@@ -291,7 +292,7 @@ def _json_set(doc, path, value):
 def _mutate_json(rng, text: bytes) -> bytes:
     try:
         doc = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         return _splice(rng, text)
     paths = list(_json_paths(doc))
     for _ in range(int(rng.integers(1, 4))):
@@ -319,7 +320,7 @@ def _graph(rng, text: bytes) -> bytes:
     """Turn a glTF node list into a DAG (children repeated, all the next node) or a cycle."""
     try:
         doc = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         return text
     if not isinstance(doc, dict):
         return text
@@ -353,7 +354,7 @@ def _path_attack(rng, files: dict, entry: str, case_root: str) -> dict:
         text = gzip.decompress(text)
     try:
         doc = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         return files
     if not isinstance(doc, dict):
         return files
@@ -455,8 +456,6 @@ def _gunzips(data: bytes) -> bool:
 
 
 def run_case(case: Case, folder: Path) -> Outcome:
-    from bonsai_bvh.io import MeshLoadError, load_mesh
-
     (folder / "secret.bin").write_bytes(SECRET.tobytes())
     (folder / "secret.obj").write_bytes(SECRET_OBJ)
     files = {}
@@ -467,13 +466,26 @@ def run_case(case: Case, folder: Path) -> Outcome:
             data = gzip.compress(raw) if rel.endswith(".gz") and _gunzips(data) else raw
         files[rel] = data
     path = write_case(Case(files, case.entry), folder)
+    out = _load(path, folder, case)
+    if out.verdict == "refused" and not case.kwargs.get("allow_outside"):
+        # the outcome must not depend on files outside the folder: again without them
+        (folder / "secret.bin").unlink()
+        (folder / "secret.obj").unlink()
+        again = _load(path, folder, case)
+        if (again.verdict, again.detail) != (out.verdict, out.detail):
+            return Outcome("finding", f"the outcome depends on a file outside the folder: {out.detail} / "
+                                      f"without it: {again.detail}")
+    return out
+
+
+def _load(path: Path, folder: Path, case: Case) -> Outcome:
+    from bonsai_bvh.io import MeshLoadError, load_mesh
+
     scene = (folder / "scene").resolve()
     try:
         mesh = load_mesh(path, **case.kwargs)
     except MeshLoadError as exc:
-        if "secret" in str(exc):
-            return Outcome("finding", f"error message names a file outside: {exc}")
-        return Outcome("refused", f"{type(exc).__name__}: {exc.reason[:120]}")
+        return Outcome("refused", f"{type(exc).__name__}: {exc.reason[:160]}")
     except FileNotFoundError as exc:
         name = Path(exc.filename or "").resolve() if exc.filename else None
         if name is None or not (name == scene or scene in name.parents) or case.kwargs.get("allow_outside"):

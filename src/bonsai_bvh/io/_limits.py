@@ -251,7 +251,8 @@ def place(parts: list, mesh_of: np.ndarray, matrices: np.ndarray) -> tuple[np.nd
     faces = np.empty((int(n_f.sum()), 3), np.int64)
     if not mesh_of.size:
         return vertices, faces
-    mirrored = np.linalg.det(matrices[:, :3, :3]) < 0
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # non-finite results are refused later
+        mirrored = np.linalg.det(matrices[:, :3, :3]) < 0
     projective = ~np.all(matrices[:, 3] == [0.0, 0.0, 0.0, 1.0], axis=1)
     order = np.argsort(mesh_of, kind="stable")
     bounds = np.flatnonzero(np.diff(mesh_of[order])) + 1

@@ -256,7 +256,8 @@ def _node_matrix(node: dict) -> np.ndarray:
     s = _numbers(node.get("scale", [1.0, 1.0, 1.0]), "scale")
     if t.shape != (3,) or q.shape != (4,) or s.shape != (3,):
         raise FormatError("a node translation/rotation/scale does not have 3/4/3 numbers")
-    x, y, z, w = q / (np.linalg.norm(q) or 1.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        x, y, z, w = q / (np.linalg.norm(q) or 1.0)
     rot = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -405,7 +406,8 @@ def _collect(gl: _Document) -> tuple[np.ndarray, np.ndarray]:
         graph = _Graph(gl)
         limits.check_instances(graph.total_visits, "the node graph")
         limits.check_triangles(graph.total_tris, "the scene")
-        mesh_ids, worlds = graph.placements(gl)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            mesh_ids, worlds = graph.placements(gl)  # huge transforms overflow to inf: refused as non-finite vertices
     if not mesh_ids.size:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     # each placed mesh once: its primitives' vertices and triangles, concatenated
