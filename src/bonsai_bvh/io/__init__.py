@@ -139,8 +139,10 @@ def load_mesh(path: str | os.PathLike[str], *, allow_outside: bool = False, max_
     max_bytes : int, default 2**30 (1 GiB)
         Most bytes of file content read in all, after decompression, summed over `path` and
         every file it refers to (and zero-filled glTF accessors). A JSON document (glTF,
-        instance file) may be at most ``max_bytes // 16`` bytes. Peak memory while parsing text
-        formats is a small multiple (up to about 15x) of the bytes read.
+        instance file) may be at most ``max_bytes // 16`` bytes. Peak memory while parsing is a
+        multiple of the bytes read: at worst (millions of very short lines) about 16 times for
+        OBJ, OFF and ASCII PLY, 30 times for ASCII PLY whose lists vary in length, 4 to 8 times
+        for the binary formats.
     max_triangles : int, default 2**25 (33,554,432)
         Most triangles of the mesh, counted before they are built (declared counts, glTF
         accessor counts times placements, instance files times their triangles).

@@ -26,7 +26,8 @@ __all__ = ["Limits", "LimitExceeded", "resolve_reference", "read_bytes", "place"
            "DEFAULT_MAX_TRIANGLES", "DEFAULT_MAX_INSTANCES", "MAX_NESTING", "JSON_FRACTION"]
 
 #: Default ``max_bytes``: 512 MiB of file content (after decompression) per ``load_mesh`` call;
-#: the largest test scene is 34 MB decompressed, and text formats peak at about 16 times their bytes.
+#: the largest test scene is 34 MB decompressed; parsing peaks at up to 16 times the bytes (30 for
+#: ASCII PLY whose lists vary in length), so the default bounds a decompression bomb near 8 GB.
 DEFAULT_MAX_BYTES = 1 << 29
 #: Default ``max_triangles``: 2**25 = 33,554,432 triangles (the largest test scene has 2.9 M).
 DEFAULT_MAX_TRIANGLES = 1 << 25
