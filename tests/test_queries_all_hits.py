@@ -124,7 +124,7 @@ def test_unwelded_copies_of_vertices_count_as_one():
 
 
 def test_more_hits_than_the_first_pass_holds():
-    # 40 parallel squares: a ray through all of them has 40 hits (the first pass keeps 16)
+    # 40 parallel squares: a ray through all of them has 40 hits (more than the first pass keeps)
     sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
     vs, fs = [], []
     for k in range(40):

@@ -28,8 +28,10 @@ from ..kernels.jit import inline, parallel_kernel
 from ..traversal.triangle import ray_setup, watertight
 from ._common import BLOCK, F0, chunks, half_open, slab
 
-CAP = 16
-"""Hit slots per ray in the first pass; rays with more hits are traced again."""
+CAP = 32
+"""Hit slots per ray in the first pass; rays with more hits are traced again (on Crytek Sponza with
+rays through the whole building, 9.2 hits per ray on average: 6.9 % of the rays have more than 16,
+0.05 % more than 32)."""
 
 
 @inline
