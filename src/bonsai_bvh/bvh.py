@@ -408,7 +408,7 @@ class BVH:
         import time
 
         from .queries._common import TreeSchedule
-        from .queries.refit import refit_boxes, tree_sah
+        from .queries.refit import refit_boxes, schedule_sah
 
         v = _validate.as_vertices(vertices)
         if v.shape != self.vertices.shape:
@@ -417,25 +417,25 @@ class BVH:
             rebuild_above = _validate.check_float(rebuild_above, "rebuild_above", 1.0)
         ct = float(self.options.get("traversal_cost", 1.0))
         ci = float(self.options.get("intersection_cost", 1.0))
-        first_sah = self.__dict__.get("_first_sah")
-        if first_sah is None:
-            first_sah = self._first_sah = tree_sah(self.nodes.lower, self.nodes.upper, self.nodes.count, ct, ci)
-        v = np.array(v, dtype=np.float32, order="C", copy=True)
-        t0 = time.perf_counter()
         c = self._qcache()
         if "schedule" not in c:
             c["schedule"] = TreeSchedule(self.nodes)
         sch = c["schedule"]
+        first_sah = self.__dict__.get("_first_sah")
+        if first_sah is None:
+            first_sah = self._first_sah = schedule_sah(self.nodes.lower, self.nodes.upper, self.nodes.count, sch.post,
+                                                       sch.sub_start, sch.sub_end, sch.top, ct, ci)
+        v = np.array(v, dtype=np.float32, order="C", copy=True)
+        t0 = time.perf_counter()
         n, r = self.n_nodes, self.n_references
         lower = np.empty((n, 3), np.float32)
         upper = np.empty((n, 3), np.float32)
         ref_lower = np.empty((r, 3), np.float32)
         ref_upper = np.empty((r, 3), np.float32)
         with thread_limit(_threads(n_threads)):
-            refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, sch.post, sch.sub_start,
-                        sch.sub_end, sch.top, ref_lower, ref_upper, lower, upper)
+            sah = refit_boxes(v, self.faces, self.prim_ids, self.nodes.first, self.nodes.count, sch.post,
+                              sch.sub_start, sch.sub_end, sch.top, ref_lower, ref_upper, lower, upper, ct, ci)
         nodes = BinaryNodes(lower, upper, self.nodes.first, self.nodes.count)
-        sah = tree_sah(lower, upper, nodes.count, ct, ci)
         ratio = sah / first_sah if first_sah > 0 else 1.0
         rebuilt = rebuild_above is not None and ratio > rebuild_above
         widths = list(self._trace)
@@ -449,8 +449,10 @@ class BVH:
             self.__dict__.update({k: getattr(new, k) for k in ("vertices", "nodes", "ref_lower", "ref_upper",
                                                                "prim_ids", "depth", "build_seconds", "phases",
                                                                "build_stats")})
-            self._first_sah = sah = tree_sah(new.nodes.lower, new.nodes.upper, new.nodes.count, ct, ci)
-            self._query_cache = {}
+            sch = TreeSchedule(new.nodes)
+            self._first_sah = sah = schedule_sah(new.nodes.lower, new.nodes.upper, new.nodes.count, sch.post,
+                                                 sch.sub_start, sch.sub_end, sch.top, ct, ci)
+            self._query_cache = {"schedule": sch}
         else:
             for a in (v, lower, upper, ref_lower, ref_upper):
                 a.setflags(write=False)

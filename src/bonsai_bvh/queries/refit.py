@@ -68,44 +68,99 @@ def _refit_node(i, vertices, faces, prim_ids, first, count, ref_lower, ref_upper
     upper[i, 2] = uz
 
 
+@inline
+def _sah_terms(i, lower, upper, count):
+    """Node ``i``'s share of the unnormalised SAH sums: ``(half area if inner, half area * count if
+    leaf)``, float64, 0 for an empty extent (as ``metrics.sah.half_areas``)."""
+    dx = max(np.float64(upper[i, 0]) - lower[i, 0], 0.0)
+    dy = max(np.float64(upper[i, 1]) - lower[i, 1], 0.0)
+    dz = max(np.float64(upper[i, 2]) - lower[i, 2], 0.0)
+    a = dx * dy + dy * dz + dz * dx
+    if count[i] == 0:
+        return a, 0.0
+    return 0.0, a * count[i]
+
+
+@inline
+def _sah_total(lower, upper, count, part_inner, part_leaf, traversal_cost, intersection_cost):
+    """The SAH from the per-subtree partial sums (added in order, so the value is the same for any
+    thread count); when the root has no area every ratio counts as 1 (``metrics.sah``)."""
+    inner = 0.0
+    leaf = 0.0
+    for s in range(part_inner.shape[0]):
+        inner += part_inner[s]
+        leaf += part_leaf[s]
+    root, _ = _sah_terms(0, lower, upper, count)
+    if count[0] > 0:
+        _, root = _sah_terms(0, lower, upper, count)
+        root /= count[0]
+    if root <= 0.0:
+        n_inner = 0
+        n_refs = 0
+        for i in range(count.shape[0]):
+            if count[i] == 0:
+                n_inner += 1
+            else:
+                n_refs += count[i]
+        return traversal_cost * n_inner + intersection_cost * n_refs
+    return (traversal_cost * inner + intersection_cost * leaf) / root
+
+
 @parallel_kernel
 def refit_boxes(vertices, faces, prim_ids, first, count, post, sub_start, sub_end, top, ref_lower, ref_upper,
-                lower, upper):
+                lower, upper, traversal_cost, intersection_cost):
     """New reference boxes (whole triangle boxes) and node boxes: the subtrees of the schedule
-    (``_common.TreeSchedule``) in parallel, then the nodes above them."""
-    for s in prange(sub_start.shape[0]):
+    (``_common.TreeSchedule``) in parallel, then the nodes above them. Returns the refit tree's SAH
+    (the value :func:`schedule_sah` gives for the same boxes)."""
+    k_sub = sub_start.shape[0]
+    part_inner = np.zeros(k_sub + 1, np.float64)
+    part_leaf = np.zeros(k_sub + 1, np.float64)
+    for s in prange(k_sub):
+        pi = 0.0
+        pl = 0.0
         for k in range(sub_start[s], sub_end[s]):
-            _refit_node(post[k], vertices, faces, prim_ids, first, count, ref_lower, ref_upper, lower, upper)
+            i = post[k]
+            _refit_node(i, vertices, faces, prim_ids, first, count, ref_lower, ref_upper, lower, upper)
+            a, b = _sah_terms(i, lower, upper, count)
+            pi += a
+            pl += b
+        part_inner[s] = pi
+        part_leaf[s] = pl
+    pi = 0.0
+    pl = 0.0
     for k in range(top.shape[0]):
-        _refit_node(top[k], vertices, faces, prim_ids, first, count, ref_lower, ref_upper, lower, upper)
+        i = top[k]
+        _refit_node(i, vertices, faces, prim_ids, first, count, ref_lower, ref_upper, lower, upper)
+        a, b = _sah_terms(i, lower, upper, count)
+        pi += a
+        pl += b
+    part_inner[k_sub] = pi
+    part_leaf[k_sub] = pl
+    return _sah_total(lower, upper, count, part_inner, part_leaf, traversal_cost, intersection_cost)
 
 
-@kernel
-def tree_sah(lower, upper, count, traversal_cost, intersection_cost):
-    """SAH cost of the binary tree (DESIGN.md section 2, half areas, float64), summed in node order:
-    ``metrics.sah.sah_cost`` up to the summation order, without its temporary arrays."""
-    n = count.shape[0]
-    inner = 0.0
-    leaves = 0.0
-    root = 0.0
-    for i in range(n):
-        dx = np.float64(upper[i, 0]) - lower[i, 0]
-        dy = np.float64(upper[i, 1]) - lower[i, 1]
-        dz = np.float64(upper[i, 2]) - lower[i, 2]
-        a = 0.0
-        if dx > 0.0 or dy > 0.0 or dz > 0.0:
-            dx = max(dx, 0.0)
-            dy = max(dy, 0.0)
-            dz = max(dz, 0.0)
-            a = dx * dy + dy * dz + dz * dx
-        if i == 0:
-            root = a
-        if root <= 0.0:
-            a = 1.0
-        if count[i] == 0:
-            inner += a
-        else:
-            leaves += a * count[i]
-    if root <= 0.0:
-        return traversal_cost * inner + intersection_cost * leaves
-    return (traversal_cost * inner + intersection_cost * leaves) / root
+@parallel_kernel
+def schedule_sah(lower, upper, count, post, sub_start, sub_end, top, traversal_cost, intersection_cost):
+    """SAH cost of the tree (DESIGN.md section 2, half areas, float64) summed subtree by subtree as
+    :func:`refit_boxes` sums it: ``metrics.sah.sah_cost`` up to the summation order."""
+    k_sub = sub_start.shape[0]
+    part_inner = np.zeros(k_sub + 1, np.float64)
+    part_leaf = np.zeros(k_sub + 1, np.float64)
+    for s in prange(k_sub):
+        pi = 0.0
+        pl = 0.0
+        for k in range(sub_start[s], sub_end[s]):
+            a, b = _sah_terms(post[k], lower, upper, count)
+            pi += a
+            pl += b
+        part_inner[s] = pi
+        part_leaf[s] = pl
+    pi = 0.0
+    pl = 0.0
+    for k in range(top.shape[0]):
+        a, b = _sah_terms(top[k], lower, upper, count)
+        pi += a
+        pl += b
+    part_inner[k_sub] = pi
+    part_leaf[k_sub] = pl
+    return _sah_total(lower, upper, count, part_inner, part_leaf, traversal_cost, intersection_cost)
