@@ -13,7 +13,8 @@ from bonsai_bvh.cli import main
 def _obj(tmp_path):
     v, f = icosphere(2)
     p = tmp_path / "sphere.obj"
-    p.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in v) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
+    p.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in v)
+                 + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
     return p
 
 

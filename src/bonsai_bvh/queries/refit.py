@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import inline, parallel_kernel
 
 F_INF = np.float32(np.inf)
 
