@@ -8,8 +8,8 @@ What ``load`` checks, in this order, before any compiled kernel sees an array:
 1. the zip directory: the expected members and nothing else, stored or deflated (no other
    compression, no encryption), their declared sizes within ``max_bytes``;
 2. the metadata (read first, at most 1 MiB): format, version, and the type and range of every
-   field (``method`` a string; ``options`` a dict of JSON scalars whose cost constants are
-   finite numbers and leaf sizes integers; ``build_seconds`` and every phase a finite number
+   field (``method`` a string; ``options`` a dict of JSON scalars whose cost constants and leaf
+   sizes lie in the ranges the builders accept; ``build_seconds`` and every phase a finite number
    >= 0; ``build_stats`` a dict; ``sha256`` 64 hex digits);
 3. every array's ``.npy`` header: dtype (little-endian, exact), C order, shape, and that the
    declared shape matches the member's declared size, so that no array is allocated from a
@@ -52,6 +52,7 @@ import numpy as np
 from ._atomic import write_atomic
 from .layouts.binary import BinaryNodes
 from .metrics.check import check_bvh
+from .options import _check_field
 
 __all__ = ["BVHFileError", "save_bvh", "load_bvh", "FORMAT", "VERSION", "READS", "DEFAULT_MAX_BYTES"]
 
@@ -309,6 +310,12 @@ def _check_meta(path, meta) -> dict:
         value = options.get(key)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise BVHFileError(path, f"option {key!r} must be a positive integer, got {_short(value)}")
+    for key, spec in _shared_options().items():  # and in the ranges the builders accept
+        if key in options:
+            try:
+                _check_field(spec, options[key])
+            except (TypeError, ValueError) as exc:
+                raise BVHFileError(path, f"option {key!r} is out of the builders' range: {exc}") from None
     seconds = meta.get("build_seconds", 0.0)
     if not (_is_number(seconds) and seconds >= 0):
         raise BVHFileError(path, f"metadata field 'build_seconds' must be a finite number >= 0, got {_short(seconds)}")
@@ -323,6 +330,16 @@ def _check_meta(path, meta) -> dict:
         raise BVHFileError(path, f"metadata field 'sha256' must be 64 hex digits, got {_short(digest)}")
     return {"method": method, "options": dict(options), "build_seconds": float(seconds),
             "phases": {str(k): float(v) for k, v in phases.items()}, "build_stats": dict(stats), "sha256": digest}
+
+
+def _shared_options() -> dict:
+    """The options every builder takes and the BVH reads (cost constants, leaf sizes), with their
+    ranges from ``options.BuildOptions``; ``n_threads`` depends on the machine and is left out."""
+    from dataclasses import fields
+
+    from .options import BuildOptions
+
+    return {f.name: f for f in fields(BuildOptions) if f.name != "n_threads"}
 
 
 def _short(value) -> str:
