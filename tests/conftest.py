@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# at least two Numba threads whatever the machine, so that the thread-count tests run everywhere
+# (set before anything imports numba; an explicit NUMBA_NUM_THREADS wins)
+os.environ.setdefault("NUMBA_NUM_THREADS", "2")
 
 import numpy as np
 import pytest

@@ -190,7 +190,7 @@ def test_degenerate_input_terminates_and_stays_correct(name, max_leaf):
         assert bvh.n_references <= int(np.floor(kw.get("max_references", 2.0) * len(f)))
         o, d = rays_at(v, 60, seed=3)
         ref = brute_force_closest(v, f, o, d)
-        assert_hits_match(bvh.intersect(o, d), ref, v, f, o, d, exact=name not in ("same", "big_over_same"))
+        assert_hits_match(bvh.intersect(o, d), ref, v, f, o, d)
 
 
 def _large_mixed():

@@ -8,6 +8,7 @@ triangles for tracing are derived on first use and cached per width.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +19,15 @@ from .layouts.binary import BinaryNodes
 from .layouts.wide import WideNodes, collapse
 from .metrics.check import check_bvh
 from .metrics.sah import sah_cost
+from .layouts.packed import PackedBVH, pack
 from .traversal import Hits, TraceData, any_hits, closest_hits, make_trace_data
 from .traversal.triangle import leaf_triangles
 
 WIDTHS = (2, 4, 8)
 DEFAULT_WIDTH = 4
+TRACERS = ("auto", "simd", "scalar")
+"""``auto``: the SIMD tracer (``traversal/vector.py``) for widths 4 and 8, the scalar one for 2;
+``scalar``: the scalar reference tracer (``traversal/wide.py``) at any width. Same results."""
 
 
 class BVH:
@@ -71,7 +76,8 @@ class BVH:
         self.build_seconds = float(build_seconds)
         self.phases = dict(phases or {})
         self.build_stats = dict(build_stats or {})
-        self._trace: dict[int, TraceData] = {}
+        self._trace: dict = {}
+        self.trace_phases: dict[str, float] = {}
         for a in (vertices, faces, *nodes, ref_lower, ref_upper, prim_ids):
             a.setflags(write=False)
 
@@ -97,22 +103,63 @@ class BVH:
 
     # ------------------------------------------------------------------ layouts
     def wide(self, width: int = DEFAULT_WIDTH) -> WideNodes:
-        """The ``width``-wide layout (2, 4 or 8) used for tracing (cached)."""
-        return self._trace_data(width).wide
+        """The ``width``-wide layout (2, 4 or 8) collapsed from the binary tree (cached)."""
+        return self._derive(("wide", _check_width(width)))
 
     def _trace_data(self, width) -> TraceData:
-        if isinstance(width, bool) or width not in WIDTHS:
-            raise ValueError(f"width must be one of {WIDTHS}, got {width!r}")
-        data = self._trace.get(width)
+        """What the scalar tracer (and the queries) read: the wide layout and leaf triangles."""
+        return self._derive(("scalar", _check_width(width)))
+
+    def _packed(self, width) -> PackedBVH:
+        """What the SIMD tracer reads: node records and leaf blocks (``layouts/packed.py``)."""
+        return self._derive(("packed", _check_width(width)))
+
+    def _derive(self, key):
+        """A structure derived from the tree, made on first use and cached in ``self._trace``
+        (refit drops and remakes them); the seconds each took are kept in ``self.trace_phases``."""
+        data = self._trace.get(key)
         if data is None:
-            tri = leaf_triangles(self.vertices, self.faces, self.prim_ids)
-            data = make_trace_data(collapse(self.nodes, width), tri, self.prim_ids)
-            self._trace[width] = data
+            kind, width = key
+            t0 = time.perf_counter()
+            if kind == "wide":
+                data = collapse(self.nodes, width)
+                phase = "collapse"
+            elif kind == "scalar":
+                wide = self.wide(width)
+                t0 = time.perf_counter()
+                data = make_trace_data(wide, leaf_triangles(self.vertices, self.faces, self.prim_ids), self.prim_ids)
+                phase = "leaf triangles"
+            else:
+                wide = self.wide(width)
+                t0 = time.perf_counter()
+                data = pack(wide, self.vertices, self.faces, self.prim_ids)
+                phase = "pack"
+            self.trace_phases[f"{phase} (width {width})"] = time.perf_counter() - t0
+            self._trace[key] = data
         return data
+
+    def _tracer(self, width, tracer):
+        """The structure ``intersect`` & co. trace for ``width`` and ``tracer``."""
+        width = _check_width(width)
+        if tracer not in TRACERS:
+            raise ValueError(f"tracer must be one of {TRACERS}, got {tracer!r}")
+        if tracer == "scalar" or (tracer == "auto" and width == 2):
+            return self._trace_data(width)
+        if width == 2:
+            raise ValueError("tracer='simd' traces widths 4 and 8, got width=2")
+        return self._packed(width)
+
+    def prepare(self, width: int = DEFAULT_WIDTH, tracer: str = "auto") -> dict:
+        """Make the structure that tracing at ``width`` reads now rather than on the first query,
+        and return the seconds each step took (``collapse``, then ``pack`` for the SIMD tracer or
+        ``leaf triangles`` for the scalar one). With the build, this is what Embree's commit does."""
+        before = dict(self.trace_phases)
+        self._tracer(width, tracer)
+        return {k: v for k, v in self.trace_phases.items() if k not in before}
 
     # ------------------------------------------------------------------ queries
     def intersect(self, origins, directions, t_min=0.0, t_max=np.inf, *, width: int = DEFAULT_WIDTH,
-                  n_threads: int | None = None, progress=None) -> Hits:
+                  n_threads: int | None = None, progress=None, tracer: str = "auto") -> Hits:
         """Closest hit of every ray.
 
         Parameters
@@ -127,6 +174,9 @@ class BVH:
         n_threads : int, optional
             Threads to trace with (default: Numba's setting).
         progress : callable(stage, fraction), optional
+        tracer : {"auto", "simd", "scalar"}
+            The SIMD tracer (widths 4 and 8, the default) or the scalar reference (any width);
+            the results do not depend on it.
 
         Returns
         -------
@@ -134,25 +184,25 @@ class BVH:
             ``t (n,) float32`` (inf for a miss), ``face (n,) int32`` (-1), ``u, v (n,) float32``.
         """
         org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
-        data = self._trace_data(width)
+        data = self._tracer(width, tracer)
         with thread_limit(_threads(n_threads)):
             hits, _ = closest_hits(data, org, dirs, tmin, tmax, progress=progress)
         return hits
 
     def occluded(self, origins, directions, t_min=0.0, t_max=np.inf, *, width: int = DEFAULT_WIDTH,
-                 n_threads: int | None = None, progress=None) -> np.ndarray:
+                 n_threads: int | None = None, progress=None, tracer: str = "auto") -> np.ndarray:
         """Whether each ray hits any face with ``t_min <= t <= t_max`` (shadow / AO rays).
 
         Parameters are those of :meth:`intersect`. Returns an ``(n,)`` bool array.
         """
         org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
-        data = self._trace_data(width)
+        data = self._tracer(width, tracer)
         with thread_limit(_threads(n_threads)):
             hit, _ = any_hits(data, org, dirs, tmin, tmax, progress=progress)
         return hit
 
     def traversal_stats(self, origins, directions, t_min=0.0, t_max=np.inf, *, width: int = DEFAULT_WIDTH,
-                        any_hit: bool = False, n_threads: int | None = None) -> dict:
+                        any_hit: bool = False, n_threads: int | None = None, tracer: str = "auto") -> dict:
         """Trace the rays and count the work per ray.
 
         Returns a dict with ``node_visits`` and ``triangle_tests`` (``(n,)`` int32 arrays), their
@@ -160,7 +210,7 @@ class BVH:
         the ``(n,)`` bool array when ``any_hit``).
         """
         org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
-        data = self._trace_data(width)
+        data = self._tracer(width, tracer)
         with thread_limit(_threads(n_threads)):
             if any_hit:
                 hits, st = any_hits(data, org, dirs, tmin, tmax, stats=True)
@@ -438,7 +488,7 @@ class BVH:
         nodes = BinaryNodes(lower, upper, self.nodes.first, self.nodes.count)
         ratio = sah / first_sah if first_sah > 0 else 1.0
         rebuilt = rebuild_above is not None and ratio > rebuild_above
-        widths = list(self._trace)
+        derived = list(self._trace)
         if rebuilt:
             from .api import build
 
@@ -460,8 +510,8 @@ class BVH:
             self._query_cache = {"schedule": sch}
         self._trace = {}
         with thread_limit(_threads(n_threads)):
-            for w in widths:  # re-derive the layouts that were in use, so the next query pays nothing
-                self._trace_data(w)
+            for key in derived:  # re-derive the layouts that were in use, so the next query pays nothing
+                self._derive(key)
         return {"sah": float(sah), "first_sah": float(first_sah if not rebuilt else self._first_sah),
                 "sah_ratio": float(ratio), "rebuilt": bool(rebuilt), "seconds": time.perf_counter() - t0}
 
@@ -554,6 +604,12 @@ class BVH:
         from .serialize import DEFAULT_MAX_BYTES, load_bvh
 
         return load_bvh(cls, path, DEFAULT_MAX_BYTES if max_bytes is None else max_bytes)
+
+
+def _check_width(width):
+    if isinstance(width, bool) or width not in WIDTHS:
+        raise ValueError(f"width must be one of {WIDTHS}, got {width!r}")
+    return int(width)
 
 
 def _threads(n_threads):

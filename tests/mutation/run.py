@@ -76,9 +76,15 @@ def pytest_in(tmp: Path, tests: list, timeout: int):
                           env=env, capture_output=True, text=True, timeout=timeout)
 
 
-def run_one(mutant, timeout: int, source: str) -> tuple[str, float, str]:
+def run_one(mutant, timeout: int, base: Path) -> tuple[str, float, str]:
+    """Mutate a copy of the warm baseline copy ``base`` (its kernel caches are fresh, so only what
+    the mutant touches is recompiled) and run the mutant's tests there."""
     with tempfile.TemporaryDirectory(prefix="bonsai-mutant-") as top:
-        tmp = make_copy(Path(top), source)
+        top = Path(top)
+        tmp = top / "repo"
+        shutil.copytree(base, tmp, symlinks=True)
+        if (base.parent / "shared").exists():
+            (top / "shared").symlink_to((base.parent / "shared").resolve())
         apply(mutant, tmp / "src")
         t0 = time.perf_counter()
         try:
@@ -95,16 +101,15 @@ def run_one(mutant, timeout: int, source: str) -> tuple[str, float, str]:
         return f"error (pytest exit {out.returncode})", seconds, "\n".join(lines[-4:])
 
 
-def baseline(test_sets, timeout: int, source: str) -> list[str]:
-    """Run every distinct test set on the unmutated copy: a mutant only counts as caught by tests
-    that pass without it. Returns the sets that fail."""
+def baseline(tmp: Path, test_sets, timeout: int) -> list[str]:
+    """Run every distinct test set on the unmutated copy ``tmp`` (which compiles its kernel
+    caches): a mutant only counts as caught by tests that pass without it. Returns the sets that
+    fail."""
     bad = []
-    with tempfile.TemporaryDirectory(prefix="bonsai-mutant-") as top:
-        tmp = make_copy(Path(top), source)
-        for tests in test_sets:
-            out = pytest_in(tmp, list(tests), timeout)
-            if out.returncode != 0:
-                bad.append(" ".join(tests) + ": " + " / ".join((out.stdout + out.stderr).strip().splitlines()[-2:]))
+    for tests in test_sets:
+        out = pytest_in(tmp, list(tests), timeout)
+        if out.returncode != 0:
+            bad.append(" ".join(tests) + ": " + " / ".join((out.stdout + out.stderr).strip().splitlines()[-2:]))
     return bad
 
 
@@ -122,25 +127,30 @@ def main(argv=None) -> int:
             print(f"{m.name:45} {m.file:28} {'(equivalent) ' if m.equivalent else ''}{m.why}")
         return 0
     sets = sorted({tuple(m.tests) for m in chosen if not m.equivalent})
-    bad = baseline(sets, args.timeout, args.source)
-    if bad:
-        print("the unmutated copy fails these tests, so no mutant can be judged by them:\n  " + "\n  ".join(bad))
-        return 2
     survivors, errors = [], []
-    for m in chosen:
-        if m.equivalent:
-            print(f"{'skipped (equivalent)':22} {m.name}")
-            continue
-        verdict, seconds, tail = run_one(m, args.timeout, args.source)
-        print(f"{verdict:22} {seconds:6.0f} s  {m.name}  [{m.file}]", flush=True)
-        if verdict == "caught":
-            print(f"    by {tail}")
-        if verdict == "SURVIVED":
-            survivors.append(m.name)
-            print("    " + tail.replace("\n", "\n    "))
-        elif verdict.startswith("error"):
-            errors.append(m.name)
-            print("    " + tail.replace("\n", "\n    "))
+    with tempfile.TemporaryDirectory(prefix="bonsai-mutant-base-") as top:
+        base = make_copy(Path(top), args.source)
+        t0 = time.perf_counter()
+        bad = baseline(base, sets, args.timeout)
+        print(f"baseline: {len(sets)} test sets pass on the unmutated copy ({time.perf_counter() - t0:.0f} s)"
+              if not bad else "", flush=True)
+        if bad:
+            print("the unmutated copy fails these tests, so no mutant can be judged by them:\n  " + "\n  ".join(bad))
+            return 2
+        for m in chosen:
+            if m.equivalent:
+                print(f"{'skipped (equivalent)':22} {m.name}")
+                continue
+            verdict, seconds, tail = run_one(m, args.timeout, base)
+            print(f"{verdict:22} {seconds:6.0f} s  {m.name}  [{m.file}]", flush=True)
+            if verdict == "caught":
+                print(f"    by {tail}")
+            elif verdict == "SURVIVED":
+                survivors.append(m.name)
+                print("    " + tail.replace("\n", "\n    "))
+            elif verdict.startswith("error"):
+                errors.append(m.name)
+                print("    " + tail.replace("\n", "\n    "))
     ran = sum(not m.equivalent for m in chosen)
     print(f"\n{ran - len(survivors) - len(errors)} of {ran} mutants caught; survivors: {survivors or 'none'}; "
           f"errors: {errors or 'none'}")

@@ -13,7 +13,9 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from ..layouts.packed import PackedBVH
 from ..layouts.wide import WideNodes
+from . import vector
 from .wide import any_batch, closest_batch, stack_size
 
 CHUNK = 1 << 16
@@ -93,36 +95,50 @@ def _chunks(n: int):
         yield b, min(n, b + CHUNK)
 
 
-def closest_hits(data: TraceData, org, dirs, t_min, t_max, stats: bool = False, progress=None):
-    """Closest hits of the (validated) rays. Returns ``(Hits, stats)`` where ``stats`` is an
-    ``(n, 2)`` int32 array of node visits and triangle tests per ray, or None."""
+def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None):
+    """Closest hits of the (validated) rays through ``data``: a :class:`TraceData` (the scalar
+    tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results).
+    Returns ``(Hits, stats)`` where ``stats`` is an ``(n, 2)`` int32 array of node visits and
+    triangle tests per ray, or None."""
     n = org.shape[0]
     out_t = np.empty(n, np.float32)
     out_f = np.empty(n, np.int32)
     out_u = np.empty(n, np.float32)
     out_v = np.empty(n, np.float32)
     out_s = np.zeros((n if stats else 0, 2), np.int32)
-    w = data.wide
+    packed = isinstance(data, PackedBVH)
+    n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
     with numba.parallel_chunksize(1):
         for b, e in _chunks(n):
-            closest_batch(w.bounds, w.child, w.count, data.tri, data.ref_face, org[b:e], dirs[b:e],
-                          t_min[b:e], t_max[b:e], data.n_stack, BLOCK,
-                          out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
+            args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
+                    out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
+            if packed:
+                vector.closest_batch(data.nodes, data.blocks, data.width, *args)
+            else:
+                w = data.wide
+                closest_batch(w.bounds, w.child, w.count, data.tri, data.ref_face, *args)
             if progress is not None:
                 progress("trace", e / n)
     return Hits(out_t, out_f, out_u, out_v), (out_s if stats else None)
 
 
-def any_hits(data: TraceData, org, dirs, t_min, t_max, stats: bool = False, progress=None):
-    """Any-hit (occlusion) of the (validated) rays. Returns ``((n,) bool, stats or None)``."""
+def any_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None):
+    """Any-hit (occlusion) of the (validated) rays (``data`` as for :func:`closest_hits`).
+    Returns ``((n,) bool, stats or None)``."""
     n = org.shape[0]
     out_h = np.empty(n, np.bool_)
     out_s = np.zeros((n if stats else 0, 2), np.int32)
-    w = data.wide
+    packed = isinstance(data, PackedBVH)
+    n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
     with numba.parallel_chunksize(1):
         for b, e in _chunks(n):
-            any_batch(w.bounds, w.child, w.count, data.tri, org[b:e], dirs[b:e], t_min[b:e], t_max[b:e],
-                      data.n_stack, BLOCK, out_h[b:e], out_s[b:e] if stats else out_s)
+            args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK, out_h[b:e],
+                    out_s[b:e] if stats else out_s)
+            if packed:
+                vector.any_batch(data.nodes, data.blocks, data.width, *args)
+            else:
+                w = data.wide
+                any_batch(w.bounds, w.child, w.count, data.tri, *args)
             if progress is not None:
                 progress("trace", e / n)
     return out_h, (out_s if stats else None)

@@ -110,17 +110,17 @@ def edges64(a_x, a_y, b_x, b_y, c_x, c_y, za, zb, zc):
 
 
 @kernel
-def plane_t(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz):
+def plane_t(x0, y0, z0, x1, y1, z1, x2, y2, z2, ox, oy, oz, kx, ky, kz, sx, sy, sz):
     """``t`` of the ray's crossing of the triangle's plane, in float64 from the original float32
     coordinates (``n . (v0 - o) / n . d``, ``n = (v1 - v0) x (v2 - v0)``), for a hit close to the
     origin, where the sheared float32 ``t`` is mostly rounding. When the numerator is within its
     float64 rounding bound of zero, the origin lies on the plane (as far as float64 can tell from
     float32 input) and ``t = +0.0``, whatever the sign of the direction. The direction is rebuilt
     from the shear constants, so ``-d`` gives exactly ``-t``."""
-    x0, y0, z0 = np.float64(tri[r, 0]), np.float64(tri[r, 1]), np.float64(tri[r, 2])
-    e1x, e1y, e1z = np.float64(tri[r, 3]) - x0, np.float64(tri[r, 4]) - y0, np.float64(tri[r, 5]) - z0
-    e2x, e2y, e2z = np.float64(tri[r, 6]) - x0, np.float64(tri[r, 7]) - y0, np.float64(tri[r, 8]) - z0
-    wx, wy, wz = x0 - np.float64(ox), y0 - np.float64(oy), z0 - np.float64(oz)
+    a0, a1, a2 = np.float64(x0), np.float64(y0), np.float64(z0)
+    e1x, e1y, e1z = np.float64(x1) - a0, np.float64(y1) - a1, np.float64(z1) - a2
+    e2x, e2y, e2z = np.float64(x2) - a0, np.float64(y2) - a1, np.float64(z2) - a2
+    wx, wy, wz = a0 - np.float64(ox), a1 - np.float64(oy), a2 - np.float64(oz)
     nx = e1y * e2z - e1z * e2y
     ny = e1z * e2x - e1x * e2z
     nz = e1x * e2y - e1y * e2x
@@ -143,24 +143,34 @@ def plane_t(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz):
 
 @inline
 def watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
-    """Intersect the ray with triangle row ``r`` of ``tri`` ((R, 9) float32).
+    """Intersect the ray with triangle row ``r`` of ``tri`` ((R, 9) float32): see
+    :func:`watertight9`. Returns ``(hit, t, u, v)``."""
+    return watertight9(tri[r, 0], tri[r, 1], tri[r, 2], tri[r, 3], tri[r, 4], tri[r, 5], tri[r, 6], tri[r, 7],
+                       tri[r, 8], ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+
+
+@inline
+def watertight9(x0, y0, z0, x1, y1, z1, x2, y2, z2, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
+    """Intersect the ray with the triangle ``(x0, y0, z0), (x1, ...), (x2, ...)`` (float32).
 
     Returns ``(hit, t, u, v)``. The interval is closed: a hit needs ``t_min <= t <= t_max``,
     decided on the ``t`` returned, so a query with ``t_max = t`` (or ``t_min = t``) of a hit
     finds that hit again. A ``t`` close to zero relative to the triangle's depth along the ray is
     recomputed in float64 (:func:`plane_t`), and is ``+0.0`` when the origin lies on the
     triangle's plane: a ray starting on a triangle hits it at ``t = 0`` whatever the sign of its
-    direction. ``t`` is always finite.
+    direction. ``t`` is always finite. The SIMD leaf test (``traversal/vector.py``) computes the
+    same float32 values lane by lane and hands its special lanes (a zero edge function, a ``t``
+    near zero or not finite) to this function.
     """
-    ax = tri[r, 0] - ox
-    ay = tri[r, 1] - oy
-    az = tri[r, 2] - oz
-    bx = tri[r, 3] - ox
-    by = tri[r, 4] - oy
-    bz = tri[r, 5] - oz
-    cx = tri[r, 6] - ox
-    cy = tri[r, 7] - oy
-    cz = tri[r, 8] - oz
+    ax = x0 - ox
+    ay = y0 - oy
+    az = z0 - oz
+    bx = x1 - ox
+    by = y1 - oy
+    bz = z1 - oz
+    cx = x2 - ox
+    cy = y2 - oy
+    cz = z2 - oz
     akz = pick(ax, ay, az, kz)
     bkz = pick(bx, by, bz, kz)
     ckz = pick(cx, cy, cz, kz)
@@ -193,7 +203,7 @@ def watertight(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
         if not (abs(t) < F32_INF):  # overflow, or det so small that 1 / det overflows
             hit, t, bu, bv, near = edges64(a_x, a_y, b_x, b_y, c_x, c_y, za, zb, zc)
     if near:
-        t = plane_t(tri, r, ox, oy, oz, kx, ky, kz, sx, sy, sz)
+        t = plane_t(x0, y0, z0, x1, y1, z1, x2, y2, z2, ox, oy, oz, kx, ky, kz, sx, sy, sz)
     if not (abs(t) < F32_INF) or t < t_min or t > t_max:
         return False, F0, F0, F0
     return True, t, bu, bv

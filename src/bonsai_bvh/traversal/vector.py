@@ -1,0 +1,412 @@
+"""SIMD ray traversal of packed wide BVHs (``layouts/packed.py``): closest hit, any hit, statistics.
+
+One ray at a time, its ``W`` child boxes in one vector pass and its leaf triangles four at a time
+(``kernels/simd.py``). The answers are those of the scalar tracer (``traversal/wide.py``) bit for
+bit: the same float32 operations in the same order, lane by lane, and the same rules.
+
+* **Node test** (``node_test4`` / ``node_test8``): six vector loads (the near and far rows of each
+  axis, chosen once per ray from the direction's signs), subtract, multiply, three ``vmax`` into the
+  entry and three ``vmin`` into the exit (a NaN from a ray lying in a face plane is ignored, as in
+  the scalar slab), the exit widened by ``2 gamma(3)`` of its magnitude, one compare into a bit
+  mask, and the entry distances stored for ordering.
+* **Control flow** (as Embree): no child hit pops the stack; one is visited next without a push;
+  two are ordered by one compare (the nearer visited, the farther pushed); more are sorted by
+  entry distance (insertion into a small array) and pushed far to near. Popped entries farther
+  than the best hit so far are skipped.
+* **Leaf blocks** (``block_closest`` / ``block_any``): the watertight test of
+  ``traversal/triangle.py`` on four triangles at once (the permuted rows ``kx, ky, kz`` chosen
+  once per ray). Lanes that need more than float32 (an edge function exactly 0, a ``t`` near zero
+  or not finite) are handed to the scalar ``watertight9``, which decides them as it always does.
+  Among hits the smallest ``t`` wins, ties to the smallest face id.
+
+``closest_batch`` / ``any_batch`` run the per-ray functions over ``prange`` blocks of rays with
+per-block stacks, as the scalar drivers do; ``traversal/__init__.py`` chooses between them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from ..kernels.jit import inline, parallel_kernel
+from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, select_gt, splat4f,
+                            splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
+from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup, watertight9
+from .wide import MARGIN, ROBUST, widen
+
+F32_INF = np.float32(np.inf)
+UP = np.float32(1.0) + ROBUST
+DOWN = np.float32(1.0) - ROBUST
+
+
+# ---------------------------------------------------------------- node tests
+@inline
+def node_test8(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+    """Entry/exit of the ray in the 8 child boxes of the record at ``nodes.flat[base:]``; returns
+    the bit mask of the children entered (within ``[t_lo, t_hi]``) and stores their entries in
+    ``dist[0:8]``. ``o_near, o_far`` are the per-ray row offsets (3 each, packed)."""
+    vx, vy, vz = splat8f(ox), splat8f(oy), splat8f(oz)
+    wx, wy, wz = splat8f(ix), splat8f(iy), splat8f(iz)
+    t0 = vmax(vmul(vsub(load8f(nodes, base + o_near[0]), vx), wx), splat8f(t_lo))
+    t0 = vmax(vmul(vsub(load8f(nodes, base + o_near[1]), vy), wy), t0)
+    t0 = vmax(vmul(vsub(load8f(nodes, base + o_near[2]), vz), wz), t0)
+    t1 = vmin(vmul(vsub(load8f(nodes, base + o_far[0]), vx), wx), splat8f(F32_INF))
+    t1 = vmin(vmul(vsub(load8f(nodes, base + o_far[1]), vy), wy), t1)
+    t1 = vmin(vmul(vsub(load8f(nodes, base + o_far[2]), vz), wz), t1)
+    t1 = select_gt(t1, splat8f(F0), vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))
+    t1 = vmin(t1, splat8f(t_hi))
+    store8f(dist, 0, t0)
+    return le_mask(t0, t1)
+
+
+@inline
+def node_test4(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+    """``node_test8`` for 4 children."""
+    vx, vy, vz = splat4f(ox), splat4f(oy), splat4f(oz)
+    wx, wy, wz = splat4f(ix), splat4f(iy), splat4f(iz)
+    t0 = vmax(vmul(vsub(load4f(nodes, base + o_near[0]), vx), wx), splat4f(t_lo))
+    t0 = vmax(vmul(vsub(load4f(nodes, base + o_near[1]), vy), wy), t0)
+    t0 = vmax(vmul(vsub(load4f(nodes, base + o_near[2]), vz), wz), t0)
+    t1 = vmin(vmul(vsub(load4f(nodes, base + o_far[0]), vx), wx), splat4f(F32_INF))
+    t1 = vmin(vmul(vsub(load4f(nodes, base + o_far[1]), vy), wy), t1)
+    t1 = vmin(vmul(vsub(load4f(nodes, base + o_far[2]), vz), wz), t1)
+    t1 = select_gt(t1, splat4f(F0), vmul(t1, splat4f(UP)), vmul(t1, splat4f(DOWN)))
+    t1 = vmin(t1, splat4f(t_hi))
+    store4f(dist, 0, t0)
+    return le_mask(t0, t1)
+
+
+@inline
+def node_test(width, nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+    if width == 8:
+        return node_test8(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist)
+    return node_test4(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist)
+
+
+# ---------------------------------------------------------------- leaf blocks
+@inline
+def block_lanes(blocks, base, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid):
+    """The vector watertight test of the 4 triangles of the block at ``blocks.flat[base:]``.
+
+    ``rk`` holds the row offsets of the permuted coordinates ``kx, ky, kz`` of the three vertices
+    (9 entries), ``okx, oky, okz`` the origin's permuted coordinates. Returns ``(hit, special, t,
+    u, v)``: the bit masks of the lanes hit in ``[t_min, t_max]`` and of the lanes the scalar test
+    must decide, and the lanes' ``t, u, v`` (meaningful where ``hit``)."""
+    ox4, oy4, oz4 = splat4f(okx), splat4f(oky), splat4f(okz)
+    sx4, sy4, sz4 = splat4f(sx), splat4f(sy), splat4f(sz)
+    akx = vsub(load4f(blocks, base + rk[0]), ox4)
+    aky = vsub(load4f(blocks, base + rk[1]), oy4)
+    akz = vsub(load4f(blocks, base + rk[2]), oz4)
+    bkx = vsub(load4f(blocks, base + rk[3]), ox4)
+    bky = vsub(load4f(blocks, base + rk[4]), oy4)
+    bkz = vsub(load4f(blocks, base + rk[5]), oz4)
+    ckx = vsub(load4f(blocks, base + rk[6]), ox4)
+    cky = vsub(load4f(blocks, base + rk[7]), oy4)
+    ckz = vsub(load4f(blocks, base + rk[8]), oz4)
+    a_x = vsub(akx, vmul(sx4, akz))
+    a_y = vsub(aky, vmul(sy4, akz))
+    b_x = vsub(bkx, vmul(sx4, bkz))
+    b_y = vsub(bky, vmul(sy4, bkz))
+    c_x = vsub(ckx, vmul(sx4, ckz))
+    c_y = vsub(cky, vmul(sy4, ckz))
+    u = vsub(vmul(c_x, b_y), vmul(c_y, b_x))
+    v = vsub(vmul(a_x, c_y), vmul(a_y, c_x))
+    w = vsub(vmul(b_x, a_y), vmul(b_y, a_x))
+    zero4 = splat4f(F0)
+    za = vmul(sz4, akz)
+    zb = vmul(sz4, bkz)
+    zc = vmul(sz4, ckz)
+    zero = (eq_mask(u, zero4) | eq_mask(v, zero4) | eq_mask(w, zero4)) & valid
+    neg = lt_mask(u, zero4) | lt_mask(v, zero4) | lt_mask(w, zero4)
+    pos = gt_mask(u, zero4) | gt_mask(v, zero4) | gt_mask(w, zero4)
+    inside = valid & ~zero & ~(neg & pos)
+    det = vadd(vadd(u, v), w)
+    rcp = vdiv(splat4f(F1), det)
+    t = vmul(vadd(vadd(vmul(u, za), vmul(v, zb)), vmul(w, zc)), rcp)
+    at = vabs(t)
+    near = le_mask(at, vmul(splat4f(NEAR_ZERO), vadd(vadd(vabs(za), vabs(zb)), vabs(zc))))
+    finite = lt_mask(at, splat4f(F32_INF))
+    special = zero | (inside & (near | ~finite))
+    regular = inside & ~special
+    ok = regular & ge_mask(t, splat4f(t_min)) & le_mask(t, splat4f(t_max))
+    return ok, special, t, vmul(v, rcp), vmul(w, rcp)
+
+
+@inline
+def lane_scalar(blocks, blk, lane, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
+    """The scalar watertight test of lane ``lane`` of block ``blk``."""
+    return watertight9(blocks[blk, lane], blocks[blk, 4 + lane], blocks[blk, 8 + lane], blocks[blk, 12 + lane],
+                       blocks[blk, 16 + lane], blocks[blk, 20 + lane], blocks[blk, 24 + lane], blocks[blk, 28 + lane],
+                       blocks[blk, 32 + lane], ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+
+
+# ---------------------------------------------------------------- per ray
+@inline
+def _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk):
+    o_near[0] = 0 if ix >= F0 else 3 * width
+    o_near[1] = width if iy >= F0 else 4 * width
+    o_near[2] = 2 * width if iz >= F0 else 5 * width
+    o_far[0] = 3 * width - o_near[0]
+    o_far[1] = 5 * width - o_near[1]
+    o_far[2] = 7 * width - o_near[2]
+    for corner in range(3):
+        rk[3 * corner] = (3 * corner + kx) * 4
+        rk[3 * corner + 1] = (3 * corner + ky) * 4
+        rk[3 * corner + 2] = (3 * corner + kz) * 4
+
+
+@inline
+def leaf_closest(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, sy, sz, t_min, t_max,
+                 best_t, best_f, best_u, best_v):
+    """The leaf of ``cnt`` triangles from block ``first``: the best hit so far updated."""
+    bints = blocks.view(np.int32)
+    for blk in range(first, first + (cnt + 3) // 4):
+        left = cnt - 4 * (blk - first)
+        valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1
+        # tested against the ray's own interval, not the best hit so far, so that each (ray,
+        # triangle) pair gives the same answer whatever the visiting order
+        ok, special, t, u, v = block_lanes(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid)
+        while special != 0:
+            lane = ctz(special)
+            special &= special - 1
+            h, ts, us, vs = lane_scalar(blocks, blk, lane, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+            if h:
+                f = bints[blk, 36 + lane]
+                if ts < best_t or best_f < 0 or (ts == best_t and f < best_f):
+                    best_t, best_f, best_u, best_v = ts, f, us, vs
+        while ok != 0:
+            lane = ctz(ok)
+            ok &= ok - 1
+            ts = vget(t, lane)
+            f = bints[blk, 36 + lane]
+            if ts < best_t or best_f < 0 or (ts == best_t and f < best_f):
+                best_t, best_f, best_u, best_v = ts, f, vget(u, lane), vget(v, lane)
+    return best_t, best_f, best_u, best_v
+
+
+@inline
+def leaf_any(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, sy, sz, t_min, t_max):
+    """Whether the leaf of ``cnt`` triangles from block ``first`` has a hit in ``[t_min, t_max]``.
+    Returns ``(hit, tests)``: ``tests`` counts the triangles up to the first hit in leaf order, as
+    the scalar tracer does (the block tests four at once, the count stays comparable)."""
+    for blk in range(first, first + (cnt + 3) // 4):
+        left = cnt - 4 * (blk - first)
+        valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1
+        ok, special, t, u, v = block_lanes(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid)
+        lowest = ctz(ok) if ok != 0 else 4
+        while special != 0:  # special lanes below the first plain hit, in lane order
+            lane = ctz(special)
+            special &= special - 1
+            if lane > lowest:
+                break
+            h, ts, us, vs = lane_scalar(blocks, blk, lane, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+            if h:
+                lowest = lane
+                break
+        if lowest < 4:
+            return True, 4 * (blk - first) + lowest + 1
+    return False, cnt
+
+
+@inline
+def order_children(ints, node, width, mask, dist, hd, hc, hn):
+    """The children of ``mask`` sorted near to far by entry distance into ``hd, hc, hn``
+    (insertion, stable in child order); returns how many."""
+    nh = 0
+    while mask != 0:
+        c = ctz(mask)
+        mask &= mask - 1
+        t0 = dist[c]
+        j = nh
+        while j > 0 and hd[j - 1] > t0:
+            hd[j] = hd[j - 1]
+            hc[j] = hc[j - 1]
+            hn[j] = hn[j - 1]
+            j -= 1
+        hd[j] = t0
+        hc[j] = ints[node, 6 * width + c]
+        hn[j] = ints[node, 7 * width + c]
+        nh += 1
+    return nh
+
+
+@inline
+def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, st_t, dist,
+                hd, hc, hn, o_near, o_far, rk):
+    """Closest hit of one ray: ``(t, face, u, v, node_visits, triangle_tests)``; ``face = -1`` and
+    ``t = inf`` for a miss. ``st_*`` is the stack (``stack_size`` entries), ``dist, hd, hc, hn``
+    scratch of ``W`` entries, ``o_near, o_far`` 3 and ``rk`` 9 int64 entries."""
+    stride = nodes.shape[1]
+    ints = nodes.view(np.int32)
+    ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+    _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    okx = pick(ox, oy, oz, kx)
+    oky = pick(ox, oy, oz, ky)
+    okz = pick(ox, oy, oz, kz)
+    best_t = t_max
+    cull = widen(t_max, MARGIN)
+    best_f = -1
+    best_u = F0
+    best_v = F0
+    visits = 0
+    tests = 0
+    cur = 0  # the root
+    cnt = 0
+    sp = 0
+    if t_min > cull:  # an empty interval (the scalar tracer culls the root entry)
+        return F32_INF, -1, F0, F0, 0, 0
+    while True:
+        if cnt == 0:  # an inner node: test its children
+            visits += 1
+            mask = node_test(width, nodes, cur * stride, o_near, o_far, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
+            if mask != 0:
+                node = cur
+                k = ctz(mask)
+                rest = mask & (mask - 1)
+                if rest == 0:  # one child: visit it without a push
+                    cur = ints[node, 6 * width + k]
+                    cnt = ints[node, 7 * width + k]
+                    continue
+                k2 = ctz(rest)
+                if rest & (rest - 1) == 0:  # two: one compare, the nearer next, the farther pushed
+                    if dist[k2] < dist[k]:
+                        k, k2 = k2, k
+                    st_node[sp] = ints[node, 6 * width + k2]
+                    st_cnt[sp] = ints[node, 7 * width + k2]
+                    st_t[sp] = dist[k2]
+                    sp += 1
+                    cur = ints[node, 6 * width + k]
+                    cnt = ints[node, 7 * width + k]
+                    continue
+                nh = order_children(ints, node, width, mask, dist, hd, hc, hn)
+                for j in range(nh - 1, 0, -1):  # far to near, the nearest visited next
+                    st_node[sp] = hc[j]
+                    st_cnt[sp] = hn[j]
+                    st_t[sp] = hd[j]
+                    sp += 1
+                cur = hc[0]
+                cnt = hn[0]
+                continue
+        else:  # a leaf: its blocks of 4 triangles
+            tests += cnt
+            best_t, best_f, best_u, best_v = leaf_closest(blocks, cur, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky,
+                                                          kz, sx, sy, sz, t_min, t_max, best_t, best_f, best_u,
+                                                          best_v)
+            if best_f >= 0:
+                cull = widen(best_t, MARGIN)
+        # pop the next entry that can still hold a hit as near as the best so far
+        found = False
+        while sp > 0:
+            sp -= 1
+            if st_t[sp] <= cull:
+                found = True
+                break
+        if not found:
+            break
+        cur = st_node[sp]
+        cnt = st_cnt[sp]
+    if best_f < 0:
+        return F32_INF, -1, F0, F0, visits, tests
+    return best_t, best_f, best_u, best_v, visits, tests
+
+
+@inline
+def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, o_near, o_far, rk):
+    """Whether the ray hits any triangle with ``t_min <= t <= t_max``: ``(hit, node_visits,
+    triangle_tests)``. Children are visited from the highest slot down, as the scalar tracer pops
+    them (any hit ends the search)."""
+    stride = nodes.shape[1]
+    ints = nodes.view(np.int32)
+    ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+    _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    okx = pick(ox, oy, oz, kx)
+    oky = pick(ox, oy, oz, ky)
+    okz = pick(ox, oy, oz, kz)
+    cull = widen(t_max, MARGIN)
+    visits = 0
+    tests = 0
+    cur = 0
+    cnt = 0
+    sp = 0
+    while True:
+        if cnt == 0:
+            visits += 1
+            mask = node_test(width, nodes, cur * stride, o_near, o_far, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
+            if mask != 0:
+                node = cur
+                k = ctz(mask)
+                mask &= mask - 1
+                while mask != 0:  # lower slots pushed in order, the highest visited next (as the scalar
+                    st_node[sp] = ints[node, 6 * width + k]  # tracer pops them)
+                    st_cnt[sp] = ints[node, 7 * width + k]
+                    sp += 1
+                    k = ctz(mask)
+                    mask &= mask - 1
+                cur = ints[node, 6 * width + k]
+                cnt = ints[node, 7 * width + k]
+                continue
+        else:
+            hit, k = leaf_any(blocks, cur, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, sy, sz, t_min, t_max)
+            tests += k
+            if hit:
+                return True, visits, tests
+        if sp == 0:
+            break
+        sp -= 1
+        cur = st_node[sp]
+        cnt = st_cnt[sp]
+    return False, visits, tests
+
+
+@parallel_kernel
+def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
+                  out_stats):
+    """Closest hits of every ray, in ``prange`` blocks of ``block`` rays. ``out_stats`` is
+    ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    keep = out_stats.shape[0] > 0
+    for bi in prange(n_blocks):
+        st_node = np.empty(n_stack, np.int32)
+        st_cnt = np.empty(n_stack, np.int32)
+        st_t = np.empty(n_stack, np.float32)
+        dist = np.empty(8, np.float32)
+        hd = np.empty(8, np.float32)
+        hc = np.empty(8, np.int32)
+        hn = np.empty(8, np.int32)
+        o_near = np.empty(3, np.int64)
+        o_far = np.empty(3, np.int64)
+        rk = np.empty(9, np.int64)
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
+                                               dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
+                                               hd, hc, hn, o_near, o_far, rk)
+            out_t[i] = t
+            out_face[i] = f
+            out_u[i] = u
+            out_v[i] = v
+            if keep:
+                out_stats[i, 0] = vis
+                out_stats[i, 1] = tst
+
+
+@parallel_kernel
+def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_hit, out_stats):
+    """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    keep = out_stats.shape[0] > 0
+    for bi in prange(n_blocks):
+        st_node = np.empty(n_stack, np.int32)
+        st_cnt = np.empty(n_stack, np.int32)
+        dist = np.empty(8, np.float32)
+        o_near = np.empty(3, np.int64)
+        o_far = np.empty(3, np.int64)
+        rk = np.empty(9, np.int64)
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
+                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, o_near, o_far, rk)
+            out_hit[i] = h
+            if keep:
+                out_stats[i, 0] = vis
+                out_stats[i, 1] = tst

@@ -1,0 +1,200 @@
+"""The vector layer (``kernels/simd.py``) against numpy, lane by lane, NaN and infinity included,
+and the generated code: the node test compiles to packed vector instructions where the CPU has them."""
+
+from __future__ import annotations
+
+import platform
+import re
+
+import numpy as np
+import pytest
+from numba import njit
+
+from bonsai_bvh.kernels import simd as S
+
+SPECIAL = np.array([0.0, -0.0, 1.5, -2.25, np.inf, -np.inf, np.nan, 3e38, -1e-40, 7.0], np.float32)
+
+
+def operands(lanes, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.choice(SPECIAL, 64 * lanes).astype(np.float32)
+    b = rng.choice(SPECIAL, 64 * lanes).astype(np.float32)
+    a[::3] = rng.standard_normal(len(a[::3]))
+    b[1::3] = a[1::3]  # equal lanes too
+    return a, b
+
+
+@njit(cache=False)
+def _binary8(a, b, out):
+    for i in range(0, a.shape[0], 8):
+        x, y = S.load8f(a, i), S.load8f(b, i)
+        S.store8f(out[0], i, S.vadd(x, y))
+        S.store8f(out[1], i, S.vsub(x, y))
+        S.store8f(out[2], i, S.vmul(x, y))
+        S.store8f(out[3], i, S.vdiv(x, y))
+        S.store8f(out[4], i, S.vmax(x, y))
+        S.store8f(out[5], i, S.vmin(x, y))
+        S.store8f(out[6], i, S.vabs(x))
+        S.store8f(out[7], i, S.select_gt(x, y, x, y))
+
+
+@njit(cache=False)
+def _binary4(a, b, out):
+    for i in range(0, a.shape[0], 4):
+        x, y = S.load4f(a, i), S.load4f(b, i)
+        S.store4f(out[0], i, S.vadd(x, y))
+        S.store4f(out[1], i, S.vsub(x, y))
+        S.store4f(out[2], i, S.vmul(x, y))
+        S.store4f(out[3], i, S.vdiv(x, y))
+        S.store4f(out[4], i, S.vmax(x, y))
+        S.store4f(out[5], i, S.vmin(x, y))
+        S.store4f(out[6], i, S.vabs(x))
+        S.store4f(out[7], i, S.select_gt(x, y, x, y))
+
+
+@pytest.mark.parametrize("lanes", [4, 8])
+def test_arithmetic_min_max_abs_select(lanes):
+    a, b = operands(lanes, lanes)
+    out = np.empty((8, len(a)), np.float32)
+    (_binary8 if lanes == 8 else _binary4)(a, b, out)
+    with np.errstate(all="ignore"):
+        np.testing.assert_array_equal(out[0], a + b)
+        np.testing.assert_array_equal(out[1], a - b)
+        np.testing.assert_array_equal(out[2], a * b)
+        np.testing.assert_array_equal(out[3], a / b)
+        # max/min are "a if a > b else b": a NaN in a gives b, a NaN in b gives b
+        np.testing.assert_array_equal(out[4], np.where(a > b, a, b))
+        np.testing.assert_array_equal(out[5], np.where(a < b, a, b))
+        np.testing.assert_array_equal(out[6], np.abs(a))
+        np.testing.assert_array_equal(out[7], np.where(a > b, a, b))
+    nan_a = np.isnan(a) & ~np.isnan(b)
+    assert nan_a.any() and (out[4][nan_a] == b[nan_a]).all()  # the slab test relies on this
+
+
+@njit(cache=False)
+def _masks8(a, b, out):
+    for i in range(0, a.shape[0], 8):
+        x, y = S.load8f(a, i), S.load8f(b, i)
+        k = i // 8
+        out[0, k] = S.lt_mask(x, y)
+        out[1, k] = S.le_mask(x, y)
+        out[2, k] = S.gt_mask(x, y)
+        out[3, k] = S.ge_mask(x, y)
+        out[4, k] = S.eq_mask(x, y)
+        out[5, k] = S.ne_mask(x, y)
+
+
+@njit(cache=False)
+def _masks4(a, b, out):
+    for i in range(0, a.shape[0], 4):
+        x, y = S.load4f(a, i), S.load4f(b, i)
+        k = i // 4
+        out[0, k] = S.lt_mask(x, y)
+        out[1, k] = S.le_mask(x, y)
+        out[2, k] = S.gt_mask(x, y)
+        out[3, k] = S.ge_mask(x, y)
+        out[4, k] = S.eq_mask(x, y)
+        out[5, k] = S.ne_mask(x, y)
+
+
+def _bits(cond, lanes):
+    c = cond.reshape(-1, lanes).astype(np.int64)
+    return (c << np.arange(lanes)).sum(axis=1)
+
+
+@pytest.mark.parametrize("lanes", [4, 8])
+def test_compares_give_ordered_bit_masks(lanes):
+    a, b = operands(lanes, 10 + lanes)
+    out = np.empty((6, len(a) // lanes), np.int64)
+    (_masks8 if lanes == 8 else _masks4)(a, b, out)
+    with np.errstate(invalid="ignore"):
+        for got, want in zip(out, (a < b, a <= b, a > b, a >= b, a == b, a != b)):
+            np.testing.assert_array_equal(got, _bits(want, lanes))
+
+
+@njit(cache=False)
+def _lanes_and_bits(a, ia, out_f, out_i, masks, counts, firsts):
+    v = S.load8f(a, 0)
+    iv = S.load8i(ia, 0)
+    for k in range(8):
+        out_f[k] = S.vget(v, k)
+        out_i[k] = S.vget(iv, k)
+    w = S.vset(v, 3, np.float32(42.0))
+    out_f[8] = S.vget(w, 3)
+    out_f[9] = S.vget(S.splat8f(np.float32(2.5)), 7)
+    out_i[8] = S.vget(S.vadd(S.splat8i(3), iv), 0)
+    for j in range(masks.shape[0]):
+        m = masks[j]
+        counts[j] = S.popcount(m)
+        firsts[j] = S.ctz(m) if m != 0 else -1
+
+
+def test_lanes_splat_int_vectors_and_bit_walks():
+    a = np.arange(8, dtype=np.float32) * 1.5
+    ia = np.arange(8, dtype=np.int32) * -3
+    out_f = np.empty(10, np.float32)
+    out_i = np.empty(9, np.int32)
+    masks = np.array([1, 0b1011000, 0xFF, 0x80, 0, (1 << 40) | 4], np.int64)
+    counts = np.empty(len(masks), np.int64)
+    firsts = np.empty(len(masks), np.int64)
+    _lanes_and_bits(a, ia, out_f, out_i, masks, counts, firsts)
+    np.testing.assert_array_equal(out_f[:8], a)
+    np.testing.assert_array_equal(out_i[:8], ia)
+    assert out_f[8] == 42.0 and out_f[9] == 2.5 and out_i[8] == 3
+    np.testing.assert_array_equal(counts, [bin(int(m)).count("1") for m in masks])
+    np.testing.assert_array_equal(firsts, [(int(m) & -int(m)).bit_length() - 1 if m else -1 for m in masks])
+
+
+@njit(cache=False)
+def _compress(a, mask, out):
+    return S.compress8f(out, 0, S.load8f(a, 0), mask)
+
+
+def test_compress_store():
+    a = np.arange(8, dtype=np.float32) + 10
+    for mask in (0, 1, 0b10110010, 0xFF, 0x80):
+        out = np.full(8, -1, np.float32)
+        n = _compress(a, mask, out)
+        want = a[[k for k in range(8) if mask >> k & 1]]
+        assert n == len(want)
+        np.testing.assert_array_equal(out[:n], want)
+        assert (out[n:] == -1).all()
+
+
+def test_int_loads_reinterpret_a_float_record():
+    rec = np.zeros(16, np.float32)
+    rec.view(np.int32)[8:] = np.arange(8) - 4
+    out_f = np.empty(10, np.float32)
+    out_i = np.empty(9, np.int32)
+    _lanes_and_bits(rec, rec[8:].view(np.int32).copy(), out_f, out_i, np.zeros(1, np.int64), np.empty(1, np.int64),
+                    np.empty(1, np.int64))
+    np.testing.assert_array_equal(out_i[:8], np.arange(8) - 4)
+
+
+def test_native_lanes():
+    assert S.native_lanes() in (4, 8)
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="the assembly check reads x86 mnemonics")
+def test_the_node_test_compiles_to_packed_vector_instructions():
+    """The 8-wide node test of the SIMD tracer: packed subtracts, multiplies, min/max and one
+    compare into a mask (AVX: ``vsubps``... on ymm or zmm registers; SSE: ``subps`` twice)."""
+    from bonsai_bvh.traversal.vector import node_test8
+
+    @njit(cache=False)
+    def probe(nodes, near, far, o, dist):
+        return node_test8(nodes, 0, near, far, o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], dist)
+
+    nodes = np.random.default_rng(0).random(64).astype(np.float32)
+    near = np.array([0, 8, 16], np.int64)
+    far = np.array([24, 32, 40], np.int64)
+    o = np.array([0.5, 0.5, 0.5, 1, 1, 1, 0, np.inf], np.float32)
+    probe(nodes, near, far, o, np.empty(8, np.float32))
+    asm = probe.inspect_asm(probe.signatures[0])
+    if S.native_lanes() == 8:
+        for op, least in (("vsubps", 6), ("vmulps", 6), ("vmaxps", 3), ("vminps", 3)):
+            assert len(re.findall(rf"\b{op}\b", asm)) >= least, op
+        assert re.search(r"\bvcmp\w*ps\b", asm)
+        assert not re.search(r"\bvsubss\b", asm), "scalar subtracts left in the node test"
+    else:
+        assert len(re.findall(r"\bsubps\b", asm)) >= 12

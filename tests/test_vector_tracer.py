@@ -1,0 +1,120 @@
+"""The SIMD tracer (``traversal/vector.py`` over ``layouts/packed.py``) gives the scalar tracer's
+answers bit for bit, and the same work per ray, on every builder, width, generated and real scene,
+and on degenerate rays; and both equal the triangle test on every triangle."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import grid_mesh, mixed_mesh, rays_at, scene_path, triangle_soup
+from reference import brute_force_closest
+
+import bonsai_bvh
+
+METHODS = bonsai_bvh.methods()
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def same(bvh, o, d, width, **kw):
+    a = bvh.intersect(o, d, width=width, tracer="scalar", **kw)
+    b = bvh.intersect(o, d, width=width, tracer="simd", **kw)
+    for x, y, name in zip((a.t, a.face, a.u, a.v), (b.t, b.face, b.u, b.v), "t face u v".split()):
+        np.testing.assert_array_equal(y, x, err_msg=f"{name}, width {width}")
+    np.testing.assert_array_equal(bvh.occluded(o, d, width=width, tracer="simd", **kw),
+                                  bvh.occluded(o, d, width=width, tracer="scalar", **kw))
+    for any_hit in (False, True):
+        s1 = bvh.traversal_stats(o, d, width=width, tracer="scalar", any_hit=any_hit, **kw)
+        s2 = bvh.traversal_stats(o, d, width=width, tracer="simd", any_hit=any_hit, **kw)
+        np.testing.assert_array_equal(s2["node_visits"], s1["node_visits"])
+        np.testing.assert_array_equal(s2["triangle_tests"], s1["triangle_tests"])
+    return b
+
+
+MESHES = {"soup": lambda: triangle_soup(1500, seed=3), "grid": lambda: grid_mesh(20, 20), "mixed": mixed_mesh}
+
+
+@pytest.fixture(scope="module", params=list(MESHES))
+def mesh(request):
+    v, f = MESHES[request.param]()
+    o, d = rays_at(v, 600, seed=7)
+    return v, f, o, d, brute_force_closest(v, f, o, d)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_simd_equals_scalar_on_every_builder(method, mesh):
+    v, f, o, d, ref = mesh
+    for max_leaf in (1, 7, 8):  # leaves of 1..8 triangles: full and partial blocks of 4
+        bvh = bonsai_bvh.build(v, f, method=method, max_leaf_size=max_leaf)
+        for width in (4, 8):
+            hits = same(bvh, o, d, width)
+            np.testing.assert_array_equal(hits.face, ref[1])
+            np.testing.assert_array_equal(hits.t, ref[0])
+
+
+def test_large_leaves_and_bounds():
+    v, f = triangle_soup(3000, seed=12)
+    o, d = rays_at(v, 800, seed=2)
+    bvh = bonsai_bvh.build(v, f, method="sweep", max_leaf_size=64, traversal_cost=30.0)
+    assert bvh.nodes.count.max() > 16
+    rng = np.random.default_rng(1)
+    for width in (4, 8):
+        same(bvh, o, d, width)
+        same(bvh, o, d, width, t_min=(rng.random(len(o)) * 5).astype(np.float32),
+             t_max=(rng.random(len(o)) * 20).astype(np.float32))
+        same(bvh, o, d, width, t_min=-np.inf)
+
+
+def test_degenerate_rays():
+    """Axis-aligned directions (zero components: infinite inverses), rays in a face plane, origins on
+    faces, edges and vertices of a flat grid, either direction, with [0, 0] intervals too."""
+    v, f = grid_mesh(12, 12, z_amp=0.0)
+    v[:, 2] = 0
+    bvh = bonsai_bvh.build(v, f, method="binned")
+    rng = np.random.default_rng(4)
+    axes = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float32)
+    pts = np.concatenate([v, (v[f[:, 0]] + v[f[:, 1]]) / 2, v[f].mean(1), rng.random((100, 3)) * [1, 1, 0]])
+    pts = pts.astype(np.float32)
+    o = np.repeat(pts, 6, axis=0)
+    d = np.tile(axes, (len(pts), 1))
+    o2 = (pts + np.float32([0, 0, 0.5])).astype(np.float32)
+    d2 = np.column_stack([rng.standard_normal(len(pts)), rng.standard_normal(len(pts)), np.zeros(len(pts))])
+    for width in (4, 8):
+        for oo, dd in ((o, d), (o2, d2.astype(np.float32)), (pts, rng.standard_normal((len(pts), 3)).astype(np.float32))):
+            same(bvh, oo, dd, width)
+            same(bvh, oo, dd, width, t_min=0.0, t_max=0.0)
+    ref = brute_force_closest(v, f, o, d)
+    np.testing.assert_array_equal(bvh.intersect(o, d, width=8).face, ref[1])
+
+
+@pytest.mark.parametrize("name", ["bathroom_corner", "sibenik.ply.gz"])
+def test_real_scenes(name):
+    path = DATA / "bathroom_corner.ply.gz" if name == "bathroom_corner" else scene_path(name)
+    mesh = bonsai_bvh.load_mesh(path)
+    from bonsai_bvh.rays import frame_scene, random_rays, secondary_rays
+
+    lo, hi = mesh.bounds()
+    o, d = frame_scene(lo, hi, 48, 48).rays()
+    ro, rd = random_rays(lo, hi, 1500, np.random.default_rng(3))
+    for method in ("bonsais", "sbvh"):
+        bvh = bonsai_bvh.build(mesh, method=method)
+        h = bvh.intersect(o, d)
+        so, sd, _ = secondary_rays(bvh.vertices, bvh.faces, o, d, h, np.random.default_rng(5),
+                                   offset=1e-4 * float(np.linalg.norm(hi - lo)))
+        for width in (4, 8):
+            same(bvh, o, d, width)
+            same(bvh, ro, rd, width)
+            same(bvh, so, sd, width, t_max=0.1 * float(np.linalg.norm(hi - lo)))
+
+
+def test_tracer_argument():
+    v, f = triangle_soup(50, seed=1)
+    bvh = bonsai_bvh.build(v, f)
+    o, d = np.zeros((1, 3)), np.ones((1, 3))
+    with pytest.raises(ValueError, match="tracer must be one of"):
+        bvh.intersect(o, d, tracer="fast")
+    with pytest.raises(ValueError, match="tracer='simd' traces widths 4 and 8"):
+        bvh.occluded(o, d, width=2, tracer="simd")
+    phases = bonsai_bvh.build(v, f).prepare(8)
+    assert set(phases) == {"collapse (width 8)", "pack (width 8)"}
