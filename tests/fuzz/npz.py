@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import io
 import json
-import struct
 import zipfile
 from pathlib import Path
 
@@ -289,4 +288,4 @@ def run_case(case: Case, folder: Path) -> Outcome:
     return Outcome("ok", f"{bvh.n_triangles} triangles")
 
 
-__all__ = ["NAME", "make_case", "run_case", "seeds", "warm_up", "struct"]
+__all__ = ["NAME", "make_case", "run_case", "seeds", "warm_up"]
