@@ -152,8 +152,9 @@ class BonsaiOptions(BuildOptions):
                                       None, low_open=True)
     pruning_repeat: bool = option(False, "the authors' last variant: multiply the threshold by 0.4 until there "
                                   "are 10 times as many top-tree leaves as mini trees", "bool")
-    top_treelets: int = option(0, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
-                               "the top tree (0: the sweep's top tree as it is)", "int", 0, 16)
+    top_treelets: int = option(2, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
+                               "the top tree (0: the sweep's top tree as it is; 2 measured: bonsai's SAH -4 %, work "
+                               "per ray -3 to -4 % on the 14 scenes)", "int", 0, 16)
 
 
 @dataclass(frozen=True)
@@ -164,9 +165,9 @@ class BonsaiSOptions(BonsaiOptions):
                            "whenever splits do not fit (the slides' +20 %)", "float", 0.0, 10.0)
     max_references: float = option(2.0, "hard cap on references, as a multiple of the triangle count; above it "
                                    "no more triangles are split", "float", 1.0, 64.0)
-    split_mode: str = option("per_reference", "'per_reference': decide each straddler on its own (measured "
-                             "best); 'all': split every straddler of a group or none (the two costs as "
-                             "written); 'mixed': the cheapest of keep all, split all and per reference", "choice",
+    split_mode: str = option("mixed", "'per_reference': decide each straddler on its own; 'all': split every "
+                             "straddler of a group or none (the two costs as written); 'mixed' (measured best): "
+                             "the cheapest of keep all, split all and per reference", "choice",
                              None, None, choices=("per_reference", "all", "mixed"))
     huge_straddler: float = option(float("inf"), "never split a straddler whose box has more than this fraction "
                                    "of its group's box area (inf: no such rule)", "float_inf", 0.0, None,
@@ -176,11 +177,12 @@ class BonsaiSOptions(BonsaiOptions):
     huge_mode: str = option("keep", "what huge_straddler does: 'keep' the straddler whole; 'aside': leave every "
                             "huge row out of the costs, always split huge straddlers, and give each huge row a "
                             "top-tree leaf of its own", "choice", None, None, choices=("keep", "aside"))
-    partition_planes: int = option(0, "candidate planes of the partition besides the midpoint: with k > 0 the "
+    partition_planes: int = option(16, "candidate planes of the partition besides the midpoint: with k > 0 the "
                                    "best of k object bins and of k spatial bins per axis, the cheapest outcome "
                                    "wins (0: the midpoint only, the paper)", "int", 0, 64)
-    plane_levels: int = option(64, "partition_planes applies to the first this many levels of the partition "
-                               "(the midpoint below)", "int", 1, 64)
+    plane_levels: int = option(3, "partition_planes applies to the first this many levels of the partition "
+                               "(the midpoint below; on every level it cost Staircase 44 % more work per ray)",
+                               "int", 1, 64)
 
 
 @dataclass(frozen=True)

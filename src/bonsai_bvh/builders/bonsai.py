@@ -18,9 +18,13 @@ C. **Pruning.** A mini-tree node whose box area exceeds ``pruning_threshold`` ti
    huge triangles with many small ones makes a bad top-tree leaf). What remains are the top tree's
    leaves. ``pruning_repeat`` adds the authors' last variant: multiply the threshold by 0.4 until
    there are ten times as many top-tree leaves as mini trees.
-D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf; each top-tree leaf
-   becomes a copy of its promoted node, linked to that node's children in the mini-tree pool
-   (``layouts.binary.compact(head=...)``).
+D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf, then ``top_treelets``
+   passes (default 2) of exact treelet restructuring (``treelet.py``, Karras & Aila 2013); each
+   top-tree leaf becomes a copy of its promoted node, linked to that node's children in the
+   mini-tree pool (``layouts.binary.compact(head=...)``). The treelets, measured on the 14 scenes
+   with 4 views each (``benchmarks/bench_bonsais.py``): Bonsai's SAH 0.952 -> 0.913 of the full
+   sweep's, work per primary / AO / diffuse ray 1.012 / 0.998 / 0.986 -> 0.977 / 0.961 / 0.961
+   (Crytek Sponza 71.96 -> 66.95, Conference 34.60 -> 31.76); BonsaiS's SAH -3 %.
 
 ``T`` ("auto"): see :func:`auto_mini_tree_size` (the power of two nearest N/256 in [512, 8192]).
 """

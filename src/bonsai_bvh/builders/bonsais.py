@@ -6,6 +6,15 @@ Phase A of Bonsai (the midpoint partition) is replaced by the split partition of
 the split sets is lower than that of the plain partition; then mini trees over the references
 (split pieces included), pruning and the top tree exactly as in ``bonsai.py``. Leaves reference
 faces; a face may appear in several leaves.
+
+Beyond the paper (issue 13, defaults chosen by the work per ray over 4 views of each of the 14
+scenes, ``benchmarks/bench_bonsais.py``): the partition takes the cheapest of keeping all, splitting
+all and deciding per straddler (``split_mode="mixed"``), evaluates 16 binned object and spatial
+candidate planes besides the midpoint on its first 3 levels, and the top tree gets two passes of
+treelet restructuring. Work per primary / AO / diffuse ray 0.892 / 0.889 / 0.869 -> 0.852 / 0.865 /
+0.856 of the full sweep's (SBVH 0.871 / 0.869 / 0.843), SAH 0.917 -> 0.869 of the sweep's (SBVH
+0.916), 9.5 % extra references; no scene does more than 1.05 times the sweep's work (before:
+Contemporary Bathroom 1.15, White Room 1.12). The details are in ``split_partition.py``.
 """
 
 from __future__ import annotations
@@ -24,7 +33,8 @@ AUTO_REFS_PER_GROUP = 128
 the 14 scenes with the benchmark's cameras inside (geometric means of the work per primary / AO /
 diffuse ray against the sweep's): N/32 0.980 / 0.938 / 0.896 with 5.6 % extra references, N/64
 0.968 / 0.935 / 0.895 with 7.2 %, N/128 0.916 / 0.920 / 0.882 with 9.3 %, N/256 0.916 / 0.926 /
-0.883 with 11.1 %; build times within noise of each other up to N/128, N/256 9 % slower."""
+0.883 with 11.1 %; build times within noise of each other up to N/128, N/256 9 % slower. (Measured
+before the issue 13 defaults; not measured again since.)"""
 
 
 def partition_for(refs: References, geometry, opts, timer: PhaseTimer, refs_per_group: int = AUTO_REFS_PER_GROUP):

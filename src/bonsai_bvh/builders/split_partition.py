@@ -4,7 +4,11 @@ partitioning for fast BVH construction", Eurographics 2016), with in-place growi
 Bonsai's midpoint partition (``bonsai.py`` phase A) becomes a partition over references that may
 split triangles. For each group, level by level (DESIGN.md section 3.2):
 
-1. **Plane**: the middle of the widest axis of the group's centroid bounds (axis ``d``, ``p``).
+1. **Plane**: the middle of the widest axis of the group's centroid bounds (axis ``d``, ``p``);
+   with ``partition_planes=k`` (bonsais' default: 16, on the first ``plane_levels=3`` levels) also
+   the best of ``k`` object bins over the centroids and the best of ``k`` spatial bins over the
+   group's box (triangles clipped into the bins, as the SBVH); each candidate goes through steps
+   2-4 and the cheapest outcome wins (:func:`decide_group`).
 2. **Sets**: references whose box lies wholly on one side (no ``lower < p < upper``) form the
    disjoint sets **DL / DR** (by centroid side); the others straddle the plane and form the overlap
    sets **OL / OR** (by centroid side).
@@ -13,16 +17,24 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
 4. **Costs**: ``A(DL u OL)(|DL|+|OL|) + A(DR u OR)(|DR|+|OR|)`` without splitting and
    ``A(DL u SL)(|DL|+|SL|) + A(DR u SR)(|DR|+|SR|)`` with (areas of union boxes); the cheaper wins,
    while memory allows (``split_mode="all"``: every straddler of a group is split or none).
-   The design notes leave open whether to split all straddlers or decide per reference; by
-   default (``split_mode="per_reference"``) each straddler is decided on its own: splitting it
-   grows the two sides' disjoint boxes ``A(D u part) N_D + A(D u part)`` less than keeping it
-   whole on its centroid's side? The mixed assignment is then compared with the plain partition.
-   Measured on the 14 scenes of ``../shared/scenes`` (geometric means) with the benchmark's
-   cameras inside the rooms and groups of N/64: per reference gives SAH 34.71 against 34.88, 7.2 % extra references
-   against 8.4 %, and 0.968 / 0.935 / 0.895 against 0.977 / 0.936 / 0.894 of the full sweep's trace
-   work per ray (node visits + triangle tests; primary / AO / diffuse rays); with cameras outside
-   (13 scenes) SAH 33.12 against 33.32 and 0.933 against 0.954 of the work. The partition is 17 %
-   slower (4 % of the build).
+   ``split_mode="per_reference"`` decides each straddler on its own: does splitting it grow the
+   two sides' disjoint boxes ``A(D u part) N_D + A(D u part)`` less than keeping it whole on its
+   centroid's side? That assignment is then compared with the plain partition.
+   ``split_mode="mixed"`` (bonsais' default) takes the cheapest of keep all, split all and per
+   reference.
+
+   **Measured** (issue 13; ``benchmarks/bench_bonsais.py``, the 14 scenes of ``../shared/scenes``,
+   work per ray = node visits + triangle tests over 4 views per scene, geometric means relative to
+   the full sweep; primary / AO / diffuse rays): per reference 0.892 / 0.889 / 0.869, SAH 0.917 of
+   the sweep's, 9.3 % extra references; mixed 0.889 / 0.882 / 0.862, SAH 0.912, 10.0 %; mixed with
+   the top tree's treelets 0.887 / 0.874 / 0.855, SAH 0.884; and with 16 candidate planes on the
+   first 3 levels 0.852 / 0.865 / 0.856, SAH 0.869, 9.5 % (SBVH: 0.871 / 0.869 / 0.843, SAH 0.916,
+   13.1 %). Candidate planes on every level: primary work +1.6 % (Staircase +44 %) against the
+   midpoint. ``huge_straddler=0.5`` (keep straddlers of more than half the group's box area whole):
+   Classroom's SAH 4.76 -> 3.20, but its AO work 7.19 -> 10.71 (1.36 of the sweep's), the others
+   within 1 %; the candidate planes bring Classroom to 3.20 without that loss, so the rule is off.
+   ``huge_mode="aside"`` was worse (Classroom 6.37). ``shrink_one_sided`` changed no tree on the 6
+   scenes tried (the clipped boxes are tight enough that one-piece straddlers do not occur).
 5. Recurse until groups hold at most ``T`` references; then Bonsai's phases B-D.
 
 **Memory, in place and growing (the slides).** One segment of ``(1 + growth) N`` rows (references
