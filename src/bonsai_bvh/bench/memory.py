@@ -1,6 +1,7 @@
 """Peak memory of one build, measured in a child process (``python -m bonsai_bvh.bench.memory``).
 
-The child loads the scene, compiles (or loads) the kernels with a one-triangle build, resets the
+The child loads the scene, compiles (or loads) the kernels with a build of 20,000 generated
+triangles (every code path of the builders) and a one-triangle build, resets the
 kernel's peak-RSS counter (``/proc/self/clear_refs``, value 5, Linux), runs the build once under
 ``tracemalloc``, and prints one JSON line:
 
@@ -195,6 +196,16 @@ def measure(scene: str, method: str | None, threads: int, peer: str | None = Non
     tiny_v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
     tiny_f = np.array([[0, 1, 2]], np.int32)
     if peer is None:
+        # warm up on a mesh that takes every code path (splits, growth, groups, top-tree treelets):
+        # a kernel compiled during the measured build would count LLVM's allocations (measured:
+        # 8.8 million calls and 1.3 GB more on the composite scene)
+        rng = np.random.default_rng(0)
+        c = rng.random((20000, 3)) * 40
+        small = (c[:, None, :] + rng.standard_normal((20000, 3, 3)) * 0.3).reshape(-1, 3)
+        big = rng.random((60, 3)) * 40
+        warm_v = np.concatenate([small, big]).astype(np.float32)
+        warm_f = np.arange(len(warm_v), dtype=np.int32).reshape(-1, 3)
+        bonsai_bvh.build(warm_v, warm_f, method=method, n_threads=threads, **(options or {}))
         bonsai_bvh.build(tiny_v, tiny_f, method=method, n_threads=threads, **(options or {}))
     else:
         from .peers import PEERS
