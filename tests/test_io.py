@@ -886,3 +886,16 @@ def test_gltf_huge_transforms_are_refused_quietly(tmp_path):
         warnings.simplefilter("error", RuntimeWarning)
         with pytest.raises(MeshLoadError, match="non-finite"):
             load_mesh(write(tmp_path / "huge.gltf", json.dumps(doc)))
+
+
+def test_signalling_nan_in_binary_stl_is_refused_quietly(tmp_path):
+    """Found by the long fuzz run: signalling-NaN coordinates raised "invalid value" while the
+    corners were welded, before they were refused as non-finite."""
+    import warnings
+
+    data = bytearray(cube_stl_binary(b"binary"))
+    data[84 + 12 : 84 + 16] = struct.pack("<I", 0x7F800001)  # a signalling NaN as the first x
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(MeshLoadError, match="non-finite"):
+            load_mesh(write(tmp_path / "snan.stl", bytes(data)))

@@ -334,6 +334,9 @@ BAD_META = [
 ]
 
 
+BAD_META.append((dict(options={"max_leaf_size": 1, "traversal_cost": 1.0}), "more than max_leaf_size=1"))  # npz fuzzer
+
+
 @pytest.mark.parametrize("change, text", BAD_META, ids=[t for _, t in BAD_META])
 def test_metadata_fields_are_type_checked(saved, tmp_path, change, text):
     """Finding 7: bad metadata raised bare TypeError, or loaded and failed later in stats()."""

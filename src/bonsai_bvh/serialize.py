@@ -18,8 +18,8 @@ What ``load`` checks, in this order, before any compiled kernel sees an array:
 5. the structure: every index in range, the nodes form one tree, the leaves tile the references;
 6. the geometry (``metrics.check.check_bvh``): every child box inside its parent, every
    reference box non-empty and inside its leaf and inside its triangle's bounding box, every
-   face referenced, and the reference boxes of each face together reaching its triangle's
-   bounding box on every side.
+   face referenced, no leaf larger than the saved ``max_leaf_size``, and the reference boxes of
+   each face together reaching its triangle's bounding box on every side.
 
 A file that fails raises :class:`BVHFileError` (a ``ValueError``) naming the file and the first
 problem; no check reads out of bounds and none allocates more than the file's declared sizes.
@@ -188,7 +188,7 @@ def load_bvh(cls, path, max_bytes: int = DEFAULT_MAX_BYTES):
     try:
         depth = _check_structure(path, raw)
         nodes = BinaryNodes(*(raw[k] for k in ("node_lower", "node_upper", "node_first", "node_count")))
-        _check_geometry(path, nodes, raw)
+        _check_geometry(path, nodes, raw, meta["options"].get("max_leaf_size"))
     except MemoryError:
         raise BVHFileError(path, "not enough memory to verify the tree") from None
     return cls(raw["vertices"], raw["faces"], nodes, raw["ref_lower"], raw["ref_upper"], raw["prim_ids"], depth,
@@ -406,9 +406,12 @@ def _check_structure(path, a) -> int:
     return depth
 
 
-def _check_geometry(path, nodes: BinaryNodes, a) -> None:
-    """Boxes nest and cover their triangles (``check_bvh``, plus each face's pieces reaching its box)."""
-    problems = check_bvh(nodes, a["ref_lower"], a["ref_upper"], a["prim_ids"], a["vertices"], a["faces"])
+def _check_geometry(path, nodes: BinaryNodes, a, max_leaf_size=None) -> None:
+    """Boxes nest and cover their triangles (``check_bvh``, plus each face's pieces reaching its
+    box), and no leaf holds more references than the saved ``max_leaf_size``, so that
+    ``BVH.check()`` of a loaded tree is always ``[]``."""
+    problems = check_bvh(nodes, a["ref_lower"], a["ref_upper"], a["prim_ids"], a["vertices"], a["faces"],
+                         max_leaf_size)
     if problems:
         raise BVHFileError(path, "; ".join(problems))
     tri = a["vertices"][a["faces"]]  # (F, 3, 3)

@@ -206,7 +206,8 @@ def weld_vertices(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     inverse : (N,) int64
         Index into `vertices` of each corner.
     """
-    corners = np.ascontiguousarray(corners, np.float32) + np.float32(0.0)  # -0.0 -> 0.0
+    with np.errstate(invalid="ignore"):  # signalling-NaN bit patterns (binary STL) raise "invalid"; refused later
+        corners = np.ascontiguousarray(corners, np.float32) + np.float32(0.0)  # -0.0 -> 0.0
     keys = corners.view(np.dtype((np.void, 12))).ravel()
     _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     return corners[first], inverse.reshape(-1).astype(np.int64)
