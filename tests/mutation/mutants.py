@@ -85,6 +85,15 @@ MUTANTS = [
     Mutant("SIMD culls with the interval only", "traversal/vector.py",
            (("            if best_f >= 0:\n                cull = widen(best_t, MARGIN)\n", ""),),
            why="no cull by the best hit: more work per ray (the pins, the scalar comparison)"),
+    Mutant("any hit near first", "traversal/wide.py",
+           (("        for j in range(nh):\n            st_node[sp] = hit_c[j]", "        for j in range(nh - 1, -1, -1):\n            st_node[sp] = hit_c[j]"),),
+           tests=SCALAR + TRACE, why="any-hit work +20-40 % on interiors (the pins)"),
+    Mutant("SIMD any hit near first", "traversal/vector.py",
+           (("                for j in range(nh - 1):  # near to far, the farthest visited next\n                    st_node[sp] = hc[j]\n"
+             "                    st_cnt[sp] = hn[j]\n                    sp += 1\n                cur = hc[nh - 1]\n                cnt = hn[nh - 1]",
+             "                for j in range(nh - 1, 0, -1):\n                    st_node[sp] = hc[j]\n"
+             "                    st_cnt[sp] = hn[j]\n                    sp += 1\n                cur = hc[0]\n                cnt = hn[0]"),),
+           why="any-hit work up at widths 4 and 8 (the pins, the scalar comparison)"),
     Mutant("per-ray bounds sliced per chunk", "traversal/__init__.py",
            (("t_min[b:e], t_max[b:e], data.n_stack, BLOCK,\n                          out_t[b:e]",
              "t_min[b:e], t_max[:e - b], data.n_stack, BLOCK,\n                          out_t[b:e]"),),

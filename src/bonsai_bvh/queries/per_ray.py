@@ -89,12 +89,15 @@ def closest_hit(data, ox, oy, oz, dx, dy, dz, t_min, t_max):
 @kernel
 def any_hit(data, ox, oy, oz, dx, dy, dz, t_min, t_max):
     """Whether the ray hits any face with ``t_min <= t <= t_max`` (bool)."""
+    w = data.child.shape[1]
     st_node = np.empty(data.n_stack, np.int32)
     st_cnt = np.empty(data.n_stack, np.int32)
     h, _, _ = any_one(data.bounds, data.child, data.count, data.tri,
                       np.float32(ox), np.float32(oy), np.float32(oz),
                       np.float32(dx), np.float32(dy), np.float32(dz),
-                      np.float32(t_min), np.float32(t_max), st_node, st_cnt)
+                      np.float32(t_min), np.float32(t_max), st_node, st_cnt,
+                      np.empty(w, np.float32), np.empty(w, np.int32), np.empty(w, np.int32),
+                      np.empty(w, np.float32), np.empty(w, np.float32))
     return h
 
 

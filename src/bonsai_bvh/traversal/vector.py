@@ -10,9 +10,9 @@ bit: the same float32 operations in the same order, lane by lane, and the same r
   the scalar slab), the exit widened by ``2 gamma(3)`` of its magnitude, one compare into a bit
   mask, and the entry distances stored for ordering.
 * **Control flow** (as Embree): no child hit pops the stack; one is visited next without a push;
-  two are ordered by one compare (the nearer visited, the farther pushed); more are sorted by
-  entry distance (insertion into a small array) and pushed far to near. Popped entries farther
-  than the best hit so far are skipped.
+  two are ordered by one compare; more are sorted by entry distance (insertion into a small
+  array). Closest hit visits the nearest next and pushes the rest far to near (popped entries
+  farther than the best hit so far are skipped); any hit visits the farthest next.
 * **Leaf blocks** (``block_closest`` / ``block_any``): the watertight test of
   ``traversal/triangle.py`` on four triangles at once (the permuted rows ``kx, ky, kz`` chosen
   once per ray). Lanes that need more than float32 (an edge function exactly 0, a ``t`` near zero
@@ -311,10 +311,10 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
 
 
 @inline
-def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, o_near, o_far, rk):
+def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, hd, hc, hn, o_near, o_far, rk):
     """Whether the ray hits any triangle with ``t_min <= t <= t_max``: ``(hit, node_visits,
-    triangle_tests)``. Children are visited from the highest slot down, as the scalar tracer pops
-    them (any hit ends the search)."""
+    triangle_tests)``. Children are visited far to near, as in the scalar tracer (any hit ends the
+    search; see ``traversal/wide.py`` for why far first)."""
     stride = nodes.shape[1]
     ints = nodes.view(np.int32)
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
@@ -335,15 +335,28 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
             if mask != 0:
                 node = cur
                 k = ctz(mask)
-                mask &= mask - 1
-                while mask != 0:  # lower slots pushed in order, the highest visited next (as the scalar
-                    st_node[sp] = ints[node, 6 * width + k]  # tracer pops them)
+                rest = mask & (mask - 1)
+                if rest == 0:  # one child: visit it without a push
+                    cur = ints[node, 6 * width + k]
+                    cnt = ints[node, 7 * width + k]
+                    continue
+                k2 = ctz(rest)
+                if rest & (rest - 1) == 0:  # two: the farther next, the nearer pushed
+                    if dist[k2] < dist[k]:
+                        k, k2 = k2, k
+                    st_node[sp] = ints[node, 6 * width + k]
                     st_cnt[sp] = ints[node, 7 * width + k]
                     sp += 1
-                    k = ctz(mask)
-                    mask &= mask - 1
-                cur = ints[node, 6 * width + k]
-                cnt = ints[node, 7 * width + k]
+                    cur = ints[node, 6 * width + k2]
+                    cnt = ints[node, 7 * width + k2]
+                    continue
+                nh = order_children(ints, node, width, mask, dist, hd, hc, hn)
+                for j in range(nh - 1):  # near to far, the farthest visited next
+                    st_node[sp] = hc[j]
+                    st_cnt[sp] = hn[j]
+                    sp += 1
+                cur = hc[nh - 1]
+                cnt = hn[nh - 1]
                 continue
         else:
             hit, k = leaf_any(blocks, cur, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, sy, sz, t_min, t_max)
@@ -400,12 +413,15 @@ def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         dist = np.empty(8, np.float32)
+        hd = np.empty(8, np.float32)
+        hc = np.empty(8, np.int32)
+        hn = np.empty(8, np.int32)
         o_near = np.empty(3, np.int64)
         o_far = np.empty(3, np.int64)
         rk = np.empty(9, np.int64)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
-                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, o_near, o_far, rk)
+                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, o_near, o_far, rk)
             out_hit[i] = h
             if keep:
                 out_stats[i, 0] = vis
