@@ -284,11 +284,10 @@ def top_tree(pool, promoted: np.ndarray, opts):
     head_nodes, _, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
     replaced = 0
     if int(opts.top_treelets) > 0:
+        from ..layouts.binary import BinaryNodes
         from .treelet import optimize
 
         (h_lo, h_hi, h_fi, h_co), replaced = optimize(head_nodes, 7, int(opts.top_treelets))
-        from ..layouts.binary import BinaryNodes
-
         head_nodes = BinaryNodes(h_lo, h_hi, h_fi, h_co)
     h_first = head_nodes.first.copy()
     h_count = head_nodes.count.copy()

@@ -374,6 +374,10 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
     cand_axis = np.full(3, -1, np.int64)
     cand_plane = np.zeros(3, np.float32)
     cand_axis[0], cand_plane[0] = midpoint_plane(cb)
+    if cand_axis[0] < 0:
+        # all centroids in one point: the group stays whole, as in Bonsai (a spatial plane would
+        # cut every straddler of a star of triangles about that point, level after level)
+        return
     if n_planes > 0:
         bins = np.empty((n_planes, 6), np.float32)
         counts = np.empty(n_planes, np.int64)

@@ -24,6 +24,11 @@ from ..kernels.jit import kernel
 
 INF32 = np.float32(np.inf)
 
+MIN_GAIN = 1e-3
+"""A treelet is replaced only when that lowers its inner nodes' area by this fraction: on 10^5
+triangles about one centroid every box is nearly the same, and replacing treelets for gains of
+1e-5 turned the top tree into chains (depth 19 -> 36) for an SAH 0.001 % lower."""
+
 
 @kernel
 def _area(lo, hi, i):
@@ -192,7 +197,7 @@ def restructure(lo, hi, left, right, is_leaf, root, size, passes):
                 cost[S] = bestc + half_area(sub_lo[S, 0], sub_lo[S, 1], sub_lo[S, 2], sub_hi[S, 0], sub_hi[S, 1],
                                             sub_hi[S, 2])
                 best_split[S] = bp
-            if cost[full] < old_cost * (1.0 - 1e-9):
+            if cost[full] < old_cost * (1.0 - MIN_GAIN):
                 # rebuild: x stays the treelet's root, the other inner slots are reused
                 slots = inner[:ni]  # slots[0] == x
                 node, used = _emit(full, best_split, leaves, slots, 0, lo, hi, left, right, sub_lo, sub_hi)
