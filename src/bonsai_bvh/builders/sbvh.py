@@ -50,6 +50,14 @@ split ran dry while others kept free rows); to ``A(child) N(child)``, 62.9 with 
 sums, 62.7 with 1.17 (Breakfast Room 24.3 -> 22.2, against 21.8 without any budget). The smaller
 child's rows move up behind the other's share (an object split partitions the smaller side last).
 
+**variant="binneds"**: Embree 2.7's BinnedS, the baseline of the paper's memory claim. Spatial
+splits are tried only where the object children overlap by at least 0.2 of the node's area
+(``alpha`` is ignored), with no unsplitting. Each triangle gets a budget of
+``4 + min(123, ceil(10 N A_i / sum A))`` references (``binneds_budgets``), carried in bits 24-30
+of the face id and halved at each duplication; a reference whose budget is spent goes whole to
+its centroid's side. There is no global cap: the arrays hold the sum of the budgets, 6.3 N on the
+composite scene (2560 MiB allocated against bonsais' 862 MiB, BENCHMARKS.md).
+
 **Nodes.** A subtree whose slice has ``cap`` rows has at most ``cap`` leaves, hence ``2 cap - 1``
 nodes: it owns a pool region of that size, and the children's regions follow from their slices'
 sizes exactly as in ``topdown.py`` (with capacities in place of counts). Every slot follows from
