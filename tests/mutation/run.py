@@ -102,15 +102,18 @@ def run_one(mutant, timeout: int, base: Path) -> tuple[str, float, str]:
 
 
 def baseline(tmp: Path, test_sets, timeout: int) -> list[str]:
-    """Run every distinct test set on the unmutated copy ``tmp`` (which compiles its kernel
-    caches): a mutant only counts as caught by tests that pass without it. Returns the sets that
-    fail."""
-    bad = []
-    for tests in test_sets:
-        out = pytest_in(tmp, list(tests), timeout)
-        if out.returncode != 0:
-            bad.append(" ".join(tests) + ": " + " / ".join((out.stdout + out.stderr).strip().splitlines()[-2:]))
-    return bad
+    """Run every test file the mutants use, once, on the unmutated copy ``tmp`` (which compiles its
+    kernel caches): a mutant only counts as caught by tests that pass without it. Returns what
+    fails."""
+    files = sorted({f for tests in test_sets for f in tests})
+    env = dict(os.environ, PYTHONPATH=str(tmp / "src"))
+    env.pop("NUMBA_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *files], cwd=tmp,
+                         env=env, capture_output=True, text=True, timeout=timeout * 4)
+    if out.returncode == 0:
+        return []
+    lines = (out.stdout + out.stderr).strip().splitlines()
+    return [ln for ln in lines if ln.startswith(("FAILED", "ERROR"))] or lines[-3:]
 
 
 def main(argv=None) -> int:
