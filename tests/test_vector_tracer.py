@@ -8,10 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numba import njit
 from conftest import grid_mesh, mixed_mesh, rays_at, scene_path, triangle_soup
 from reference import brute_force_closest
 
 import bonsai_bvh
+from bonsai_bvh.traversal.packet import coherent
 
 METHODS = bonsai_bvh.methods()
 DATA = Path(__file__).resolve().parent / "data"
@@ -118,3 +120,36 @@ def test_tracer_argument():
         bvh.occluded(o, d, width=2, tracer="simd")
     phases = bonsai_bvh.build(v, f).prepare(8)
     assert set(phases) == {"collapse (width 8)", "pack (width 8)"}
+
+
+@njit(cache=False)
+def _coherent(d, b, e):
+    return coherent(d, b, e)
+
+
+@pytest.mark.parametrize("method", ["binned", "bonsais", "sbvh"])
+def test_packets_give_the_single_ray_hits(method):
+    """Coherent runs of camera rays traced as packets (``traversal/packet.py``), incoherent ones and
+    rays with zero direction components ray by ray: the same hits either way, bit for bit."""
+    from bonsai_bvh.rays import Camera
+
+    v, f = mixed_mesh(seed=4)
+    bvh = bonsai_bvh.build(v, f, method=method)
+    cams = [Camera(eye=(0, 15, -45), target=(0, 2, 0), width=64, height=48, fov=8),
+            Camera(eye=(30, 5, 30), target=(0, 0, 0), width=64, height=40, fov=6),
+            Camera(eye=(0, 40, 0.01), target=(0, 0, 0), width=64, height=64, fov=6)]  # looking straight down
+    rng = np.random.default_rng(0)
+    for cam in cams:
+        o, d = cam.rays()
+        packets = [_coherent(d, b, min(len(d), b + 32)) for b in range(0, len(d), 32)]
+        assert sum(packets) > len(packets) // 4, "the test should trace some packets"
+        d[::7, 0] = 0  # some zero components: those packets go ray by ray
+        t_max = np.where(rng.random(len(o)) < 0.2, np.float32(30.0), np.float32(np.inf)).astype(np.float32)
+        for kw in ({}, {"t_max": t_max}, {"t_min": np.float32(20.0)}):
+            a = bvh.intersect(o, d, width=8, packets=False, **kw)
+            b = bvh.intersect(o, d, width=8, packets=True, **kw)
+            for x, y in zip((a.t, a.face, a.u, a.v), (b.t, b.face, b.u, b.v)):
+                np.testing.assert_array_equal(y, x)
+            assert (a.face >= 0).mean() > 0.2
+    ref = brute_force_closest(v, f, o, d)
+    np.testing.assert_array_equal(bvh.intersect(o, d, packets=True, width=8).face, ref[1])

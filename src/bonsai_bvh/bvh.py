@@ -19,12 +19,17 @@ from .layouts.binary import BinaryNodes
 from .layouts.wide import WideNodes, collapse
 from .metrics.check import check_bvh
 from .metrics.sah import sah_cost
+from .kernels.simd import native_lanes
 from .layouts.packed import PackedBVH, pack
 from .traversal import Hits, TraceData, any_hits, closest_hits, make_trace_data
 from .traversal.triangle import leaf_triangles
 
 WIDTHS = (2, 4, 8)
-DEFAULT_WIDTH = 4
+DEFAULT_WIDTH = 8 if native_lanes() == 8 else 4
+"""8 where a vector register holds 8 floats (AVX and wider), else 4 (SSE, NEON). Measured with
+bonsais, one thread, cameras inside: the SIMD tracer at width 8 traced primary / diffuse / AO rays
+at 1.63 / 1.37 / 1.22 times width 4 on Crytek Sponza, 1.43 / 1.54 / 1.42 on Conference and
+0.98 / 1.01 / 0.83 on Living Room."""
 TRACERS = ("auto", "simd", "scalar")
 """``auto``: the SIMD tracer (``traversal/vector.py``) for widths 4 and 8, the scalar one for 2;
 ``scalar``: the scalar reference tracer (``traversal/wide.py``) at any width. Same results."""
@@ -159,7 +164,7 @@ class BVH:
 
     # ------------------------------------------------------------------ queries
     def intersect(self, origins, directions, t_min=0.0, t_max=np.inf, *, width: int = DEFAULT_WIDTH,
-                  n_threads: int | None = None, progress=None, tracer: str = "auto") -> Hits:
+                  n_threads: int | None = None, progress=None, tracer: str = "auto", packets: bool = False) -> Hits:
         """Closest hit of every ray.
 
         Parameters
@@ -177,6 +182,12 @@ class BVH:
         tracer : {"auto", "simd", "scalar"}
             The SIMD tracer (widths 4 and 8, the default) or the scalar reference (any width);
             the results do not depend on it.
+        packets : bool
+            With the SIMD tracer at width 8, trace each run of 32 consecutive rays that are
+            coherent (directions of one sign per axis, within about 7 degrees of each other: a
+            camera's rays in row order) as one packet (``traversal/packet.py``); the others ray by
+            ray. Same results either way. Off by default: measured at 0.5 to 1.3 times the
+            single-ray speed on primary rays of three interiors (``traversal/packet.py``).
 
         Returns
         -------
@@ -185,8 +196,9 @@ class BVH:
         """
         org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
         data = self._tracer(width, tracer)
+        _check_bool(packets, "packets")
         with thread_limit(_threads(n_threads)):
-            hits, _ = closest_hits(data, org, dirs, tmin, tmax, progress=progress)
+            hits, _ = closest_hits(data, org, dirs, tmin, tmax, progress=progress, packets=packets)
         return hits
 
     def occluded(self, origins, directions, t_min=0.0, t_max=np.inf, *, width: int = DEFAULT_WIDTH,

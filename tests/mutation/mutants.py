@@ -94,6 +94,10 @@ MUTANTS = [
              "                for j in range(nh - 1, 0, -1):\n                    st_node[sp] = hc[j]\n"
              "                    st_cnt[sp] = hn[j]\n                    sp += 1\n                cur = hc[0]\n                cnt = hn[0]"),),
            why="any-hit work up at widths 4 and 8 (the pins, the scalar comparison)"),
+    Mutant("packet bounds from one corner", "traversal/packet.py",
+           (("    return vmin(vmin(vmul(x0, i0), vmul(x0, i1)), vmin(vmul(x1, i0), vmul(x1, i1)))",
+             "    return vmul(x1, i1)"),),
+           tests=["tests/test_vector_tracer.py"], why="the packet's entry is no longer a lower bound: missed hits"),
     Mutant("per-ray bounds sliced per chunk", "traversal/__init__.py",
            (("t_min[b:e], t_max[b:e], data.n_stack, BLOCK,\n                          out_t[b:e]",
              "t_min[b:e], t_max[:e - b], data.n_stack, BLOCK,\n                          out_t[b:e]"),),

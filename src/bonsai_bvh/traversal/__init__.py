@@ -15,7 +15,7 @@ import numpy as np
 
 from ..layouts.packed import PackedBVH
 from ..layouts.wide import WideNodes
-from . import vector
+from . import packet, vector
 from .wide import any_batch, closest_batch, stack_size
 
 CHUNK = 1 << 16
@@ -95,11 +95,12 @@ def _chunks(n: int):
         yield b, min(n, b + CHUNK)
 
 
-def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None):
+def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None, packets: bool = False):
     """Closest hits of the (validated) rays through ``data``: a :class:`TraceData` (the scalar
-    tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results).
-    Returns ``(Hits, stats)`` where ``stats`` is an ``(n, 2)`` int32 array of node visits and
-    triangle tests per ray, or None."""
+    tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results;
+    with ``packets`` and width 8, runs of 32 coherent rays are traced as packets, see
+    ``traversal/packet.py``). Returns ``(Hits, stats)`` where ``stats`` is an ``(n, 2)`` int32
+    array of node visits and triangle tests per ray (single-ray traversal), or None."""
     n = org.shape[0]
     out_t = np.empty(n, np.float32)
     out_f = np.empty(n, np.int32)
@@ -112,7 +113,9 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
         for b, e in _chunks(n):
             args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
                     out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
-            if packed:
+            if packed and packets and not stats and data.width == 8:
+                packet.closest_batch(data.nodes, data.blocks, data.width, *args)
+            elif packed:
                 vector.closest_batch(data.nodes, data.blocks, data.width, *args)
             else:
                 w = data.wide
