@@ -131,6 +131,23 @@ def main(argv=None) -> int:
         return 0
     sets = sorted({tuple(m.tests) for m in chosen if not m.equivalent})
     survivors, errors = [], []
+    stale = []
+    for m in chosen:  # every mutant must still apply to the source, before anything long runs
+        with tempfile.TemporaryDirectory(prefix="bonsai-mutant-check-") as top:
+            tmp = Path(top)
+            for part in Path(m.file).parents:
+                (tmp / "bonsai_bvh" / part).mkdir(parents=True, exist_ok=True)
+            text = subprocess.run(["git", "-C", str(ROOT), "show", f"{args.source}:src/bonsai_bvh/{m.file}"],
+                                  capture_output=True, text=True).stdout if args.source != "worktree" else \
+                (ROOT / "src" / "bonsai_bvh" / m.file).read_text()
+            (tmp / "bonsai_bvh" / m.file).write_text(text)
+            try:
+                apply(m, tmp)
+            except (RuntimeError, SyntaxError) as exc:
+                stale.append(f"{m.name}: {exc}")
+    if stale:
+        print("stale mutants (update tests/mutation/mutants.py):\n  " + "\n  ".join(stale))
+        return 2
     with tempfile.TemporaryDirectory(prefix="bonsai-mutant-base-") as top:
         base = make_copy(Path(top), args.source)
         t0 = time.perf_counter()
