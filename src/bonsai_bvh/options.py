@@ -67,7 +67,8 @@ class BuildOptions:
     """Options that every builder accepts (the cost model of DESIGN.md section 2 and threads)."""
 
     min_leaf_size: int | None = option(None, "nodes of at most this many references become leaves without a "
-                                       "split search (None: 2, or max_leaf_size if smaller)", "int_none", 1, 255)
+                                       "split search (None: 4, one leaf block of the SIMD tracer, or "
+                                       "max_leaf_size if smaller)", "int_none", 1, 255)
     max_leaf_size: int = option(8, "largest leaf; above it a split is forced (median when the SAH finds none)",
                                 "int", 1, 255)
     traversal_cost: float = option(1.0, "SAH cost C_t of visiting an inner node", "float", 0.0, 1e6)
@@ -84,10 +85,15 @@ class BuildOptions:
 
     @property
     def min_leaf(self) -> int:
-        """The effective ``min_leaf_size``: 2 by default (measured: nodes of two references almost
-        never gain from a split, SAH +0.01 % on Crytek Sponza, and skipping their split search saves
-        about a tenth of a build), never above ``max_leaf_size``."""
-        return min(2, self.max_leaf_size) if self.min_leaf_size is None else self.min_leaf_size
+        """The effective ``min_leaf_size``: 4 by default, never above ``max_leaf_size``. The SIMD
+        tracer tests a leaf's triangles four at a time (``layouts/packed.py``), so a leaf of up to four
+        costs one block test, as Embree's ``minLeafSize`` of 4 assumes. Measured on Crytek Sponza
+        (2 threads, quiet machine) against 2 (the old default): binned builds 132 -> 110 ms and
+        bonsai 117 -> 100 ms (the smallest nodes skip their split search), the SIMD tracer ran 1 to
+        8 % faster on primary, diffuse and AO rays at widths 4 and 8, half as many leaf blocks; the
+        per-triangle SAH, which counts a leaf of four as four tests, rises 3 to 5 % (binned 75.9 ->
+        78.5, bonsais 59.8 -> 63.0)."""
+        return min(4, self.max_leaf_size) if self.min_leaf_size is None else self.min_leaf_size
 
     def cost_args(self) -> tuple:
         """``(traversal_cost, intersection_cost, min_leaf_size, max_leaf_size)`` as kernel arguments."""
