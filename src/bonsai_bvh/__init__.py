@@ -12,7 +12,7 @@ Doggett, Eurographics 2016), with the splitting baselines the paper compares aga
 
 from ._version import __version__
 from ._runtime import clear_cache
-from .api import build, method_options, methods
+from .api import Builder, build, method_options, methods
 from .bvh import BVH
 from .mesh import Mesh
 from .traversal import Hits
@@ -20,7 +20,7 @@ from .queries import AllHits, ClosestPoints
 from .scene import Scene, SceneHits
 
 
-__all__ = ["build", "methods", "method_options", "BVH", "Hits", "Mesh", "load_mesh", "scenes", "clear_cache",
+__all__ = ["build", "Builder", "methods", "method_options", "BVH", "Hits", "Mesh", "load_mesh", "scenes", "clear_cache",
            "__version__", "AllHits", "ClosestPoints", "Scene", "SceneHits"]
 
 

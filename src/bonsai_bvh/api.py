@@ -63,23 +63,96 @@ def build(vertices, faces=None, method: str = DEFAULT_METHOD, *, options: BuildO
     """
     spec = get_builder(method)
     opts = make_options(spec.options_cls, method, options, kwargs)
+    return _build(spec, opts, vertices, faces, progress, check_finite, None)
+
+
+def _page_faults() -> int | None:
+    """Minor page faults of this process so far (``getrusage``), None where there is none."""
+    try:
+        import resource
+    except ImportError:  # Windows
+        return None
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
+
+
+def _build(spec, opts, vertices, faces, progress, check_finite, workspace) -> BVH:
+    """Validate, build with ``spec`` and ``opts`` (scratch from ``workspace`` when given), compact."""
     v, f = _validate.as_mesh_arrays(vertices, faces, check_finite=check_finite)
     # the BVH keeps private copies: later edits of the caller's arrays cannot desynchronise it
     v = np.array(v, dtype=np.float32, order="C", copy=True)
     f = np.array(f, dtype=np.int32, order="C", copy=True)
     progress = progress or no_progress
+    faults0 = _page_faults()
     with thread_limit(opts.n_threads):
         t0 = time.perf_counter()
         timer = PhaseTimer(progress)
         with timer.phase("references"):
-            refs = References(*face_references(v, f))
-        result = spec.fn(refs, Geometry(v, f), opts, progress)
+            if workspace is None:
+                refs = References(*face_references(v, f))
+            else:
+                n = f.shape[0]
+                refs = References(workspace.take("refs.lower", (n, 3)), workspace.take("refs.upper", (n, 3)),
+                                  workspace.take("refs.face", n, np.int32))
+                face_references(v, f, out=refs)
+        result = spec.fn(refs, Geometry(v, f), opts, progress, workspace=workspace)
         with timer.phase("compact"):
             nodes, leaf_refs, depth = compact(result.pool, result.root, *result.refs, head=result.head)
+            if workspace is not None:  # nothing the BVH holds may live in the workspace
+                leaf_refs = tuple(np.array(a, copy=True) if workspace.owns(a) else a for a in leaf_refs)
         seconds = time.perf_counter() - t0
+    faults1 = _page_faults()
     phases = {"references": timer.phases["references"], **result.phases, "compact": timer.phases["compact"]}
-    return BVH(v, f, nodes, leaf_refs[0], leaf_refs[1], leaf_refs[2], depth, method, opts.as_dict(),
-               seconds, phases, result.stats)
+    stats = dict(result.stats)
+    if faults0 is not None:
+        stats["page_faults"] = faults1 - faults0
+    if workspace is not None:
+        stats["workspace_bytes"] = workspace.nbytes
+    return BVH(v, f, nodes, leaf_refs[0], leaf_refs[1], leaf_refs[2], depth, spec.name, opts.as_dict(),
+               seconds, phases, stats)
+
+
+class Builder:
+    """A builder kept across builds, for meshes rebuilt again and again (an animation, frame by
+    frame): its method and options are checked once, and its scratch memory (the references and
+    the node pool, ``builders/workspace.py``) is allocated by the first build and reused by the
+    next ones of a mesh of similar size, so they do not page-fault it in again.
+
+    >>> builder = bonsai_bvh.Builder("bonsai", max_leaf_size=8)
+    >>> for frame in frames:                       # doctest: +SKIP
+    ...     bvh = builder.build(frame.vertices, faces)
+
+    Parameters
+    ----------
+    method : str
+        A registered builder (``bonsai_bvh.methods()``).
+    options : BuildOptions, optional
+        An options object of the method's class, instead of keyword options.
+    **kwargs
+        The method's options, checked as ``bonsai_bvh.build`` checks them.
+
+    Each BVH it returns is independent of the builder and of the others (nothing it holds lives in
+    the scratch memory). ``build`` is not reentrant: use one builder per thread.
+    """
+
+    def __init__(self, method: str = DEFAULT_METHOD, *, options: BuildOptions | None = None, **kwargs):
+        from .builders.workspace import Workspace
+
+        self._spec = get_builder(method)
+        self.options = make_options(self._spec.options_cls, method, options, kwargs)
+        self.workspace = Workspace()
+
+    @property
+    def method(self) -> str:
+        return self._spec.name
+
+    def build(self, vertices, faces=None, *, progress=None, check_finite: bool = True) -> BVH:
+        """Build a BVH over the mesh (as ``bonsai_bvh.build``, with this builder's method and
+        options and its scratch memory). ``stats()["builder"]`` reports ``page_faults`` and
+        ``workspace_bytes``."""
+        return _build(self._spec, self.options, vertices, faces, progress, check_finite, self.workspace)
+
+    def __repr__(self) -> str:
+        return f"Builder({self.method!r}, workspace={self.workspace.nbytes} bytes)"
 
 
 def methods() -> list[str]:

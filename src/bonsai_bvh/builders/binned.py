@@ -327,13 +327,13 @@ def bin_root(lower, upper, n_bins, n_chunks):
     return scratch, cb
 
 
-def binned_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
+def binned_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> BuildResult:
     """Binned SAH over ``refs`` from the root (shared by ``binned`` and ``binned_pre``)."""
     n = refs.face.shape[0]
     args = (int(opts.n_bins), *opts.cost_args())
     lower, upper, face = refs  # reordered in place (the build owns them)
     with timer.phase("top levels"):
-        pool = topdown.root_pool(lower, upper)
+        pool = topdown.root_pool(lower, upper, workspace)
         threshold = topdown.task_threshold(n)
         scratch, cb = bin_root(lower, upper, args[0], 64)
         if n > threshold:
@@ -357,5 +357,5 @@ def binned_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
 
 @register_builder("binned", BinnedOptions, summary="binned SAH, 32 bins (Embree's default, the paper's BinnedSAH)",
                   reference="Wald, On fast construction of SAH-based BVHs, IEEE RT 2007")
-def build_binned(refs: References, geometry, opts: BinnedOptions, progress) -> BuildResult:
-    return binned_build(refs, opts, PhaseTimer(progress))
+def build_binned(refs: References, geometry, opts: BinnedOptions, progress, workspace=None) -> BuildResult:
+    return binned_build(refs, opts, PhaseTimer(progress), workspace)

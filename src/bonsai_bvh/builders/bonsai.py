@@ -299,7 +299,7 @@ def top_tree(pool, promoted: np.ndarray, opts):
 
 
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
-                 held_bytes=None) -> BuildResult:
+                 held_bytes=None, workspace=None) -> BuildResult:
     """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) and
     the ``t`` that made them skip phase A: BonsaiS brings its own partition (its groups tile the
     arrays). ``held_bytes``: the bytes of reference arrays alive meanwhile (default: ``refs``),
@@ -313,7 +313,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
         with timer.phase("partition"):
             groups = midpoint_groups(lower, upper, face, t)
     with timer.phase("mini trees"), topdown.dynamic_schedule():
-        pool = new_pool(2 * cap - 1)
+        pool = new_pool(2 * cap - 1, workspace)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
         build_mini_trees(lower, upper, face, by_size, *pool, *opts.cost_args())
     with timer.phase("pruning"):
@@ -349,5 +349,5 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
 @register_builder("bonsai", BonsaiOptions, summary="Bonsai mini trees: midpoint partition, parallel sweep SAH "
                   "mini trees, pruning, top tree", reference="Ganestam, Barringer, Doggett, Akenine-Moller, "
                   "Bonsai, JCGT 4(3) 2015")
-def build_bonsai(refs: References, geometry, opts: BonsaiOptions, progress) -> BuildResult:
-    return bonsai_build(refs, opts, PhaseTimer(progress))
+def build_bonsai(refs: References, geometry, opts: BonsaiOptions, progress, workspace=None) -> BuildResult:
+    return bonsai_build(refs, opts, PhaseTimer(progress), workspace=workspace)

@@ -53,11 +53,11 @@ def partition_for(refs: References, geometry, opts, timer: PhaseTimer, refs_per_
 @register_builder("bonsais", BonsaiSOptions, summary="BonsaiS: Bonsai whose partition splits triangles when the "
                   "SAH says so (the paper)", reference="Ganestam & Doggett, SAH guided spatial split partitioning "
                   "for fast BVH construction, Eurographics 2016", splits=True)
-def build_bonsais(refs: References, geometry, opts: BonsaiSOptions, progress) -> BuildResult:
+def build_bonsais(refs: References, geometry, opts: BonsaiSOptions, progress, workspace=None) -> BuildResult:
     timer = PhaseTimer(progress)
     part, t = partition_for(refs, geometry, opts, timer)
     groups = part.groups.copy()
     groups[:, 1] += groups[:, 0]  # (b, n) -> (b, e)
     held = refs.face.shape[0] * REF_BYTES + int(part.stats["partition_result_bytes"])
     return bonsai_build(References(part.lower, part.upper, part.face), opts, timer, groups=groups, t=t,
-                        extra_stats=part.stats, held_bytes=held)
+                        extra_stats=part.stats, held_bytes=held, workspace=workspace)

@@ -374,10 +374,10 @@ def presplit(refs: References, geometry, factor: float, n_chunks: int = 256):
                   "grid, then binned SAH (the paper's BinnedPre)",
                   reference="Embree 2.7 presplit.h (Karras & Aila 2013 style pre-splitting), then binned SAH",
                   splits=True)
-def build_binned_pre(refs: References, geometry, opts: BinnedPreOptions, progress) -> BuildResult:
+def build_binned_pre(refs: References, geometry, opts: BinnedPreOptions, progress, workspace=None) -> BuildResult:
     timer = PhaseTimer(progress)
     with timer.phase("presplit"):
         split_refs, stats = presplit(refs, geometry, float(opts.presplit_factor))
-    result = binned_build(split_refs, opts, timer)
+    result = binned_build(split_refs, opts, timer, workspace)
     result.stats.update(stats)
     return result

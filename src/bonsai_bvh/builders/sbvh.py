@@ -842,7 +842,7 @@ STAT_NAMES = ("spatial_splits", "object_splits", "median_splits", "unsplit", "fo
 @register_builder("sbvh", SBVHOptions, summary="SBVH: binned SAH with spatial splits and reference unsplitting "
                   "(the paper's BinnedS)", reference="Stich, Friedrich, Dietrich, Spatial splits in BVHs, HPG 2009",
                   splits=True)
-def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress) -> BuildResult:
+def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress, workspace=None) -> BuildResult:
     """Build an SBVH (see the module docstring). Statistics: ``references`` (in leaves),
     ``reference_capacity`` (the budget, ``floor(max_references F)``), ``spatial_splits``,
     ``object_splits``, ``median_splits``, ``duplicated`` (references added by splits), ``unsplit``
@@ -878,7 +878,7 @@ def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress) -> Build
             face = np.empty(cap_total, np.int32)
             _copy_refs(refs.lower, refs.upper, refs.face, lower, upper, face)
         flags = np.zeros(cap_total, np.uint8)
-        pool = new_pool(2 * cap_total - 1)
+        pool = new_pool(2 * cap_total - 1, workspace)
         lo, hi = union_box(refs.lower, refs.upper)
         pool.lower[0], pool.upper[0] = lo, hi
         alpha_area = float(opts.alpha) * half_area(lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])

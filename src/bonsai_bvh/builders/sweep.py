@@ -284,7 +284,7 @@ def gather_refs(lower, upper, face, order):
     return lo, hi, fc
 
 
-def sweep_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
+def sweep_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> BuildResult:
     """Sweep SAH over ``refs`` from the root (shared by ``sweep`` and ``sweep_pre``)."""
     n = refs.face.shape[0]
     args = opts.cost_args()
@@ -293,7 +293,7 @@ def sweep_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
         orders = np.empty((3, n), np.int32)
         sort_axes(box, orders)
     with timer.phase("top levels"):
-        pool = topdown.root_pool(refs.lower, refs.upper)
+        pool = topdown.root_pool(refs.lower, refs.upper, workspace)
         areas = np.empty(n, np.float32)
         flag = np.empty(n, np.uint8)
         tmp = np.empty(n, np.int32)
@@ -322,5 +322,5 @@ def sweep_build(refs: References, opts, timer: PhaseTimer) -> BuildResult:
 
 @register_builder("sweep", SweepOptions, summary="full sweep SAH from the root (the paper's SweepSAH)",
                   reference="Ganestam et al., Bonsai, JCGT 4(3) 2015 (improved sweep); MacDonald & Booth 1990")
-def build_sweep(refs: References, geometry, opts: SweepOptions, progress) -> BuildResult:
-    return sweep_build(refs, opts, PhaseTimer(progress))
+def build_sweep(refs: References, geometry, opts: SweepOptions, progress, workspace=None) -> BuildResult:
+    return sweep_build(refs, opts, PhaseTimer(progress), workspace)

@@ -18,10 +18,10 @@ only decide where the pre-splitting pass stops; not re-measured when bonsais mov
 
 @register_builder("sweep_pre", SweepPreOptions, summary="the BonsaiS partition as a pre-splitting pass, then full "
                   "sweep SAH (the paper's SweepPre)", reference="Ganestam & Doggett, Eurographics 2016", splits=True)
-def build_sweep_pre(refs: References, geometry, opts: SweepPreOptions, progress) -> BuildResult:
+def build_sweep_pre(refs: References, geometry, opts: SweepPreOptions, progress, workspace=None) -> BuildResult:
     timer = PhaseTimer(progress)
     part, t = partition_for(refs, geometry, opts, timer, AUTO_REFS_PER_GROUP)
     # the partition leaves its groups compact (they tile the arrays): the sweep takes them as they are
-    result = sweep_build(References(part.lower, part.upper, part.face), opts, timer)
+    result = sweep_build(References(part.lower, part.upper, part.face), opts, timer, workspace)
     result.stats.update(part.stats, mini_tree_size=t)
     return result

@@ -78,12 +78,13 @@ def push_children(stack, sp, c, b, m, e):
     return push(stack, sp, c, b, m, END)
 
 
-def root_pool(lower: np.ndarray, upper: np.ndarray):
-    """A pool of ``2R - 1`` nodes whose root (slot 0) holds the box of all references."""
+def root_pool(lower: np.ndarray, upper: np.ndarray, workspace=None):
+    """A pool of ``2R - 1`` nodes whose root (slot 0) holds the box of all references (from
+    ``workspace`` when one is given)."""
     from ..kernels.aabb import union_box
     from ..layouts.binary import new_pool
 
-    pool = new_pool(2 * lower.shape[0] - 1)
+    pool = new_pool(2 * lower.shape[0] - 1, workspace)
     pool.lower[0], pool.upper[0] = union_box(lower, upper)
     return pool
 

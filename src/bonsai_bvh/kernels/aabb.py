@@ -125,8 +125,10 @@ def face_boxes(vertices, faces, lower, upper):
             upper[i, k] = max(va, max(vb, vc))
 
 
-def face_references(vertices: np.ndarray, faces: np.ndarray):
+def face_references(vertices: np.ndarray, faces: np.ndarray, out=None):
     """The initial references: one per face, its bounding box and its id.
+
+    ``out``: three arrays ``(F, 3), (F, 3) float32, (F,) int32`` to write into (a workspace's).
 
     Returns
     -------
@@ -134,7 +136,12 @@ def face_references(vertices: np.ndarray, faces: np.ndarray):
     face : (F,) int32, ``arange(F)``
     """
     n = faces.shape[0]
-    lower = np.empty((n, 3), np.float32)
-    upper = np.empty((n, 3), np.float32)
+    if out is None:
+        lower = np.empty((n, 3), np.float32)
+        upper = np.empty((n, 3), np.float32)
+        face = np.arange(n, dtype=np.int32)
+    else:
+        lower, upper, face = out
+        face[:] = np.arange(n, dtype=np.int32)
     face_boxes(vertices, faces, lower, upper)
-    return lower, upper, np.arange(n, dtype=np.int32)
+    return lower, upper, face

@@ -52,11 +52,17 @@ class NodePool(NamedTuple):
     count: np.ndarray
 
 
-def new_pool(capacity: int) -> NodePool:
-    """Allocate a node pool of ``capacity`` unused nodes (boxes uninitialised, count = -1)."""
+def new_pool(capacity: int, workspace=None) -> NodePool:
+    """A node pool of ``capacity`` unused nodes (boxes uninitialised, count = -1), from
+    ``workspace`` (``builders/workspace.py``) when one is given."""
     capacity = max(int(capacity), 1)
-    return NodePool(np.empty((capacity, 3), np.float32), np.empty((capacity, 3), np.float32),
-                    np.empty(capacity, np.int32), np.full(capacity, -1, np.int32))
+    if workspace is None:
+        return NodePool(np.empty((capacity, 3), np.float32), np.empty((capacity, 3), np.float32),
+                        np.empty(capacity, np.int32), np.full(capacity, -1, np.int32))
+    pool = NodePool(workspace.take("pool.lower", (capacity, 3)), workspace.take("pool.upper", (capacity, 3)),
+                    workspace.take("pool.first", capacity, np.int32), workspace.take("pool.count", capacity, np.int32))
+    pool.count.fill(-1)
+    return pool
 
 
 @kernel
