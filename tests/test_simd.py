@@ -198,3 +198,22 @@ def test_the_node_test_compiles_to_packed_vector_instructions():
         assert not re.search(r"\bvsubss\b", asm), "scalar subtracts left in the node test"
     else:
         assert len(re.findall(r"\bsubps\b", asm)) >= 12
+
+
+@njit(cache=False)
+def _row_area(rows, out):
+    for i in range(rows.shape[0]):
+        out[i] = S.row_half_area(S.load8f(rows, 8 * i))
+
+
+def test_row_half_area_is_the_scalar_formula():
+    rng = np.random.default_rng(4)
+    lo = rng.standard_normal((200, 3)).astype(np.float32)
+    hi = (lo + rng.random((200, 3)).astype(np.float32) * 3).astype(np.float32)
+    rows = np.zeros((200, 8), np.float32)
+    rows[:, :3], rows[:, 4:7] = -lo, hi
+    out = np.empty(200, np.float32)
+    _row_area(rows, out)
+    d = (hi + (-lo)).astype(np.float32)
+    want = (d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2]) + d[:, 2] * d[:, 0]
+    np.testing.assert_array_equal(out, want.astype(np.float32))

@@ -23,6 +23,7 @@ from numba import prange
 
 from ..kernels.aabb import half_area
 from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.simd import load8f, row_half_area, splat8f, vmax
 from ..kernels.sah import make_leaf, small_leaf
 from ..kernels.sort import argsort_float32
 from ..options import SweepOptions
@@ -78,38 +79,21 @@ def sweep_axis(box, order, b, e, areas):
     Ties go to the split nearest the middle. ``areas[b:e]`` is float32 scratch."""
     best = INF32
     best_m = (b + e) // 2
-    # 1. prefix areas: areas[k] = A(box of order[b..k])
-    a0 = a1 = a2 = a4 = a5 = a6 = -INF32
+    # 1. prefix areas: areas[k] = A(box of order[b..k]); the running box is one vector max per
+    #    reference over its 32-byte row (kernels/simd.py), the same floats as six scalar maxima
+    run = splat8f(-INF32)
     for k in range(b, e - 1):
-        i = order[k]
-        a0 = max(a0, box[i, 0])
-        a1 = max(a1, box[i, 1])
-        a2 = max(a2, box[i, 2])
-        a4 = max(a4, box[i, 4])
-        a5 = max(a5, box[i, 5])
-        a6 = max(a6, box[i, 6])
-        dx = a4 + a0
-        dy = a5 + a1
-        dz = a6 + a2
-        areas[k] = dx * dy + dy * dz + dz * dx
+        run = vmax(load8f(box, order[k] * 8), run)
+        areas[k] = row_half_area(run)
     # 2. suffix boxes, and the cost of splitting before position k; among equal costs the most
     #    balanced split wins (coincident or zero-area references tie everywhere, and taking the
     #    first would build a chain of depth n)
     mid2 = b + e
     best_off = e - b
-    a0 = a1 = a2 = a4 = a5 = a6 = -INF32
+    run = splat8f(-INF32)
     for k in range(e - 1, b, -1):
-        i = order[k]
-        a0 = max(a0, box[i, 0])
-        a1 = max(a1, box[i, 1])
-        a2 = max(a2, box[i, 2])
-        a4 = max(a4, box[i, 4])
-        a5 = max(a5, box[i, 5])
-        a6 = max(a6, box[i, 6])
-        dx = a4 + a0
-        dy = a5 + a1
-        dz = a6 + a2
-        cost = areas[k - 1] * np.float32(k - b) + (dx * dy + dy * dz + dz * dx) * np.float32(e - k)
+        run = vmax(load8f(box, order[k] * 8), run)
+        cost = areas[k - 1] * np.float32(k - b) + row_half_area(run) * np.float32(e - k)
         if cost <= best:
             off = abs(2 * k - mid2)
             if cost < best or off < best_off:

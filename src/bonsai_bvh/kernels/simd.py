@@ -255,6 +255,25 @@ def vset(typingctx, v, i, x):
 
 
 @intrinsic
+def row_half_area(typingctx, v):
+    """Half surface area of the box row ``v = (-lx, -ly, -lz, ., ux, uy, uz, .)`` (a ``vec8f``, the
+    32-byte reference rows of ``builders/sweep.py``): ``dx dy + dy dz + dz dx`` with ``d = u + (-l)``,
+    summed in that order, as the scalar code does."""
+    if v != vec8f:
+        return None
+
+    def codegen(context, builder, sig, args):
+        x = args[0]
+        lane = [builder.extract_element(x, ir.Constant(ir.IntType(32), k)) for k in range(8)]
+        dx = builder.fadd(lane[4], lane[0])
+        dy = builder.fadd(lane[5], lane[1])
+        dz = builder.fadd(lane[6], lane[2])
+        return builder.fadd(builder.fadd(builder.fmul(dx, dy), builder.fmul(dy, dz)), builder.fmul(dz, dx))
+
+    return types.float32(v), codegen
+
+
+@intrinsic
 def ctz(typingctx, m):
     """Index of the lowest set bit of the non-zero mask ``m`` (``llvm.cttz``: ``tzcnt`` on x86)."""
     if not isinstance(m, types.Integer):
@@ -327,4 +346,4 @@ __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
            "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",
-           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "ctz", "popcount"]
+           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "ctz", "popcount", "row_half_area"]
