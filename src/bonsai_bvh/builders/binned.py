@@ -14,7 +14,15 @@ Steps of one node (``binned_node`` and ``split_node``):
    so later passes read memory in order), child boxes from the bin sweep.
 
 Small nodes use fewer bins, ``min(n_bins, max(4, n // 2))``: clearing and sweeping 3 x 32 bins is
-the fixed cost that dominates near the leaves (DESIGN.md section 6).
+the fixed cost that dominates near the leaves (DESIGN.md section 6). (Embree's ``min(32, 4 +
+0.05 n)`` was measured too: Crytek Sponza's SAH 75.90 -> 75.72, Conference 36.79 -> 36.95, Living
+Room 38.99 -> 39.11, build times within noise; not taken.)
+
+The build runs on 32-byte reference rows with the vector kernels of ``kernels/bins.py`` (one
+vector computation of the three bin indices and three vector maxima into the bins per reference,
+32-byte row swaps in the partition): the same trees as the scalar kernels below, which stay as
+their reference and serve the SBVH's object bins. Measured on Crytek Sponza against the scalar
+build (same trees): 105-107 -> 83-84 ms at 2 threads.
 
 Parallelism (``parallel.py``): the root's binning runs over chunks in parallel, the levels of the
 top of the tree are built breadth first with one ``prange`` over the nodes of a level, and the
@@ -33,7 +41,9 @@ from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from ..kernels.rows import add_centroid, centroid_bounds, grow_box, rows_box, swap_rows
+from ..kernels.bins import (accumulate_row_bins, clear_row_bins, pack_rows, partition_row_bins, rows_box,
+                            rows_centroid_bounds, sweep_row_bins, unpack_rows)
+from ..kernels.rows import add_centroid, grow_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
 
 INF32 = np.float32(np.inf)
@@ -192,9 +202,20 @@ def partition_rows(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, c
     return i
 
 
+# ---------------------------------------------------------------- the build, over 32-byte rows
 @kernel
-def split_node(lower, upper, face, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bins,
-               ct, ci, min_leaf, max_leaf, scratch, binned):
+def new_row_scratch(n_bins):
+    """Scratch of one worker for the row kernels (``kernels/bins.py``): bins ``(3, n_bins, 8)``,
+    counts ``(3, n_bins)``, suffix costs ``(3, n_bins)``, child rows ``(2, 8)``, child centroid
+    bounds ``(2, 6)``, bin scales ``(4,)`` (the last 0: a vector load reads four)."""
+    scales = np.zeros(4, np.float32)
+    return (np.empty((3, n_bins, 8), np.float32), np.empty((3, n_bins), np.int64), np.empty((3, n_bins), np.float32),
+            np.empty((2, 8), np.float32), np.empty((2, 6), np.float32), scales)
+
+
+@kernel
+def split_node(rows, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf,
+               scratch, binned):
     """Decide and carry out the split of one node (pool slot ``s`` over rows ``[b, e)`` whose
     centroid bounds are ``cb``, 6 floats).
 
@@ -213,19 +234,19 @@ def split_node(lower, upper, face, s, b, e, side, cb, p_lower, p_upper, p_first,
     nb = bins_for(n, n_bins)
     bin_scales(cb, nb, scales)
     if not binned:
-        clear_bins(bins, bins_n, nb)
-        accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n)
-    axis, split_bin, sum_an = sweep_bins(n, nb, scales, bins, bins_n, rarea, child)
+        clear_row_bins(bins, bins_n, nb)
+        accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n)
+    axis, split_bin, sum_an = sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child)
     if make_leaf(n, sum_an, area, ct, ci, max_leaf):
         p_first[s] = b
         p_count[s] = n
         return -1, -1
     if axis >= 0:
-        m = partition_rows(lower, upper, face, b, e, axis, split_bin, cb[axis], scales[axis], nb, child_cb)
+        m = partition_row_bins(rows, b, e, axis, split_bin, cb[axis], scales[axis], nb, child_cb)
     else:
         m = (b + e) // 2  # no SAH split (all centroids in one point): median of the range
-        rows_box(lower, upper, b, m, child[0])
-        rows_box(lower, upper, m, e, child[1])
+        rows_box(rows, b, m, child[0])
+        rows_box(rows, m, e, child[1])
         for sd in range(2):
             for k in range(6):
                 child_cb[sd, k] = cb[k]
@@ -233,19 +254,19 @@ def split_node(lower, upper, face, s, b, e, side, cb, p_lower, p_upper, p_first,
     p_first[s] = c
     p_count[s] = 0
     for k in range(3):
-        p_lower[c, k] = child[0, k]
-        p_upper[c, k] = child[0, 3 + k]
-        p_lower[c + 1, k] = child[1, k]
-        p_upper[c + 1, k] = child[1, 3 + k]
+        p_lower[c, k] = -child[0, k]
+        p_upper[c, k] = child[0, 4 + k]
+        p_lower[c + 1, k] = -child[1, k]
+        p_upper[c + 1, k] = child[1, 4 + k]
     return m, c
 
 
 @kernel
-def binned_subtree(lower, upper, face, slot, b, e, side, cb, p_lower, p_upper, p_first, p_count,
-                   n_bins, ct, ci, min_leaf, max_leaf):
+def binned_subtree(rows, slot, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf,
+                   max_leaf):
     """Build the whole subtree over rows ``[b, e)`` rooted at pool ``slot`` (box already written,
     centroid bounds ``cb``)."""
-    scratch = new_scratch(n_bins)
+    scratch = new_row_scratch(n_bins)
     child_cb = scratch[4]
     stack = new_stack()
     stack_cb = np.empty((stack.shape[0], 6), np.float32)
@@ -256,8 +277,8 @@ def binned_subtree(lower, upper, face, slot, b, e, side, cb, p_lower, p_upper, p
         s = stack[sp, 0]
         b0 = stack[sp, 1]
         e0 = stack[sp, 2]
-        m, c = split_node(lower, upper, face, s, b0, e0, stack[sp, 3], stack_cb[sp], p_lower, p_upper, p_first,
-                          p_count, n_bins, ct, ci, min_leaf, max_leaf, scratch, False)
+        m, c = split_node(rows, s, b0, e0, stack[sp, 3], stack_cb[sp], p_lower, p_upper, p_first, p_count, n_bins,
+                          ct, ci, min_leaf, max_leaf, scratch, False)
         if m >= 0:
             sp = push_children(stack, sp, c, b0, m, e0)
             # push_children pushes the larger child first; its centroid bounds go with it
@@ -270,74 +291,76 @@ def binned_subtree(lower, upper, face, slot, b, e, side, cb, p_lower, p_upper, p
 
 
 @parallel_kernel
-def binned_tasks(lower, upper, face, tasks, tasks_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
-                 min_leaf, max_leaf):
+def binned_tasks(rows, tasks, tasks_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf):
     """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``; centroid bounds ``tasks_cb``) in parallel."""
     for t in prange(tasks.shape[0]):
-        binned_subtree(lower, upper, face, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3], tasks_cb[t],
-                       p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf)
+        binned_subtree(rows, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3], tasks_cb[t], p_lower, p_upper,
+                       p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf)
 
 
 @parallel_kernel
-def binned_level(lower, upper, face, items, items_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
-                 min_leaf, max_leaf, children, children_cb):
+def binned_level(rows, items, items_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf,
+                 children, children_cb):
     """Split every node of one level in parallel; ``children[2i], children[2i+1]`` receive the
     children of item ``i`` (slot -1 when it became a leaf) and ``children_cb`` their centroid bounds."""
     for t in prange(items.shape[0]):
-        scratch = new_scratch(n_bins)
+        scratch = new_row_scratch(n_bins)
         s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
-        m, c = split_node(lower, upper, face, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count,
-                          n_bins, ct, ci, min_leaf, max_leaf, scratch, False)
+        m, c = split_node(rows, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
+                          min_leaf, max_leaf, scratch, False)
         topdown.write_children(children, t, m, c, b, e)
         children_cb[2 * t] = scratch[4][0]
         children_cb[2 * t + 1] = scratch[4][1]
 
 
 @parallel_kernel
-def bin_root(lower, upper, n_bins, n_chunks):
+def bin_root(rows, n_bins, n_chunks):
     """Centroid bounds and bins of all rows, accumulated over ``n_chunks`` chunks in parallel and
     merged in chunk order (the result does not depend on the thread count). Returns
     ``(scratch, cb)`` ready for ``split_node(..., binned=True)``."""
-    n = lower.shape[0]
+    n = rows.shape[0]
     nb = bins_for(n, n_bins)
     step = (n + n_chunks - 1) // n_chunks
     part_cb = np.empty((n_chunks, 6), np.float32)
     for k in prange(n_chunks):
-        centroid_bounds(lower, upper, min(n, k * step), min(n, (k + 1) * step), part_cb[k])
+        rows_centroid_bounds(rows, min(n, k * step), min(n, (k + 1) * step), part_cb[k])
     cb = np.empty(6, np.float32)
     for a in range(3):
         cb[a] = part_cb[:, a].min()
         cb[3 + a] = part_cb[:, 3 + a].max()
-    scratch = new_scratch(n_bins)
+    scratch = new_row_scratch(n_bins)
     bins, bins_n, rarea, child, child_cb, scales = scratch
     bin_scales(cb, nb, scales)
-    p_bins = np.empty((n_chunks, 3, n_bins, 6), np.float32)
+    p_bins = np.empty((n_chunks, 3, n_bins, 8), np.float32)
     p_n = np.empty((n_chunks, 3, n_bins), np.int64)
     for k in prange(n_chunks):
-        clear_bins(p_bins[k], p_n[k], nb)
-        accumulate_bins(lower, upper, min(n, k * step), min(n, (k + 1) * step), cb, scales, nb, p_bins[k], p_n[k])
-    clear_bins(bins, bins_n, nb)
+        clear_row_bins(p_bins[k], p_n[k], nb)
+        accumulate_row_bins(rows, min(n, k * step), min(n, (k + 1) * step), cb, scales, nb, p_bins[k], p_n[k])
+    clear_row_bins(bins, bins_n, nb)
     for k in range(n_chunks):
         for a in range(3):
             for j in range(nb):
                 bins_n[a, j] += p_n[k, a, j]
-                for c in range(3):
-                    bins[a, j, c] = min(bins[a, j, c], p_bins[k, a, j, c])
-                    bins[a, j, 3 + c] = max(bins[a, j, 3 + c], p_bins[k, a, j, 3 + c])
+                for c in range(8):
+                    bins[a, j, c] = max(bins[a, j, c], p_bins[k, a, j, c])
     return scratch, cb
 
 
 def binned_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> BuildResult:
-    """Binned SAH over ``refs`` from the root (shared by ``binned`` and ``binned_pre``)."""
+    """Binned SAH over ``refs`` from the root (shared by ``binned`` and ``binned_pre``), on 32-byte
+    rows (``kernels/bins.py``): packed at the start, unpacked into ``refs`` (reordered into leaf
+    order) at the end."""
     n = refs.face.shape[0]
     args = (int(opts.n_bins), *opts.cost_args())
     lower, upper, face = refs  # reordered in place (the build owns them)
     with timer.phase("top levels"):
+        rows = np.empty((n, 8), np.float32) if workspace is None else workspace.take("binned.rows", (n, 8))
+        pack_rows(lower, upper, face, rows)
         pool = topdown.root_pool(lower, upper, workspace)
         threshold = topdown.task_threshold(n)
-        scratch, cb = bin_root(lower, upper, args[0], 64)
+        scratch, cb = bin_root(rows, args[0], 64)
         if n > threshold:
-            m, c = split_node(lower, upper, face, 0, 0, n, topdown.START, cb, *pool, *args, scratch, True)
+            m, c = split_node(rows, 0, 0, n, topdown.START, cb, *pool, *args, scratch, True)
             items = topdown.children_items(m, c, 0, n)
             items_cb = np.ascontiguousarray(scratch[4][: len(items)])
         else:
@@ -346,12 +369,14 @@ def binned_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> B
         def split_level(level, level_cb):
             children = np.empty((2 * level.shape[0], 4), np.int64)
             children_cb = np.empty((2 * level.shape[0], 6), np.float32)
-            binned_level(lower, upper, face, level, level_cb, *pool, *args, children, children_cb)
+            binned_level(rows, level, level_cb, *pool, *args, children, children_cb)
             return children, children_cb
 
         tasks, tasks_cb = topdown.breadth_first(items, items_cb, threshold, split_level)
     with timer.phase("subtrees"), topdown.dynamic_schedule():
-        binned_tasks(lower, upper, face, tasks, tasks_cb, *pool, *args)
+        binned_tasks(rows, tasks, tasks_cb, *pool, *args)
+    with timer.phase("unpack"):
+        unpack_rows(rows, lower, upper, face)
     return BuildResult(pool, 0, References(lower, upper, face), timer.phases)
 
 

@@ -1,0 +1,234 @@
+"""Binned SAH over 32-byte reference rows in vector code (``kernels/simd.py``).
+
+A reference is one row of 8 float32: ``-lx, -ly, -lz, face, ux, uy, uz, 0`` (the face id stored
+as its int32 bits). With the lower corner negated, the union of boxes is one 8-lane maximum; the
+doubled centroid is ``upper - (-lower)`` in the low four lanes of ``hi - lo``; a row moves with one
+32-byte load and store. Per reference, binning is one centroid and bin-index computation for the
+three axes at once (subtract, multiply, clamp in float, convert) and three vector maxima into the
+bins; the bin sweep keeps its running boxes in vectors. The values are those of the scalar kernels
+of ``builders/binned.py`` (``accumulate_bins``, ``sweep_bins``, ``partition_rows``), which stay as
+their reference (``tests/test_bins.py``) and serve the SBVH, so the trees are the same.
+
+Bin indices clamp in float before the conversion (a NaN or out-of-range centroid goes to the edge
+bin; converting it first is undefined).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import prange
+from numba.extending import intrinsic
+
+from .jit import inline, kernel, parallel_kernel
+from .simd import Vec, load4f, load8f, row_half_area, splat4f, splat8f, store8f, vget, vmax, vmin, vmul, vsub
+
+INF32 = np.float32(np.inf)
+F0 = np.float32(0.0)
+ROW = 8
+
+
+@intrinsic
+def vtoint(typingctx, v):
+    """``fptosi`` lane by lane: float32 lanes (already in the int32 range) to int32."""
+    if not (isinstance(v, Vec) and v.kind == "f"):
+        return None
+    out = Vec("i", v.lanes)
+
+    def codegen(context, builder, sig, args):
+        return builder.fptosi(args[0], ir.VectorType(ir.IntType(32), v.lanes))
+
+    return out(v), codegen
+
+
+@parallel_kernel
+def pack_rows(lower, upper, face, rows):
+    """``rows[i] = -lower[i], face[i] (bits), upper[i], 0``."""
+    ints = rows.view(np.int32)
+    for i in prange(lower.shape[0]):
+        for a in range(3):
+            rows[i, a] = -lower[i, a]
+            rows[i, 4 + a] = upper[i, a]
+        ints[i, 3] = face[i]
+        rows[i, 7] = 0.0
+
+
+@parallel_kernel
+def unpack_rows(rows, lower, upper, face):
+    """The inverse of :func:`pack_rows`."""
+    ints = rows.view(np.int32)
+    for i in prange(rows.shape[0]):
+        for a in range(3):
+            lower[i, a] = -rows[i, a]
+            upper[i, a] = rows[i, 4 + a]
+        face[i] = ints[i, 3]
+
+
+@inline
+def centroid4(rows, i):
+    """Doubled centroid of row ``i`` in lanes 0-2 (``upper + lower``, as the scalar code adds)."""
+    return vsub(load4f(rows, ROW * i + 4), load4f(rows, ROW * i))
+
+
+@kernel
+def rows_centroid_bounds(rows, b, e, cb):
+    """``cb[0:3], cb[3:6]`` = bounds of the doubled centroids of rows ``[b, e)``."""
+    lo = splat4f(INF32)
+    hi = splat4f(-INF32)
+    for i in range(b, e):
+        c = centroid4(rows, i)
+        lo = vmin(c, lo)
+        hi = vmax(c, hi)
+    for a in range(3):
+        cb[a] = vget(lo, a)
+        cb[3 + a] = vget(hi, a)
+
+
+@kernel
+def rows_box(rows, b, e, out):
+    """``out`` (8 floats) = the row of the union box of rows ``[b, e)``."""
+    acc = splat8f(-INF32)
+    for i in range(b, e):
+        acc = vmax(load8f(rows, ROW * i), acc)
+    store8f(out, 0, acc)
+
+
+@kernel
+def clear_row_bins(bins, bins_n, nb):
+    """Empty the first ``nb`` bins of each axis (rows of -inf: the empty box)."""
+    for a in range(3):
+        for j in range(nb):
+            bins_n[a, j] = 0
+            for k in range(ROW):
+                bins[a, j, k] = -INF32
+
+
+@inline
+def bin_index4(c, cmin4, scale4, top4):
+    """Bins of the centroid lanes: ``(c - cmin) * scale`` clamped to ``[0, nb - 1]`` in float
+    (a NaN to 0), then converted."""
+    x = vmul(vsub(c, cmin4), scale4)
+    x = vmax(x, splat4f(F0))
+    x = vmin(x, top4)
+    return vtoint(x)
+
+
+@kernel
+def bin_index(c, cmin, scale, nb):
+    """The scalar form of :func:`bin_index4` (the partition's test of one row)."""
+    x = (c - cmin) * scale
+    x = x if x > F0 else F0
+    top = np.float32(nb - 1)
+    x = x if x < top else top
+    return int(x)
+
+
+@kernel
+def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
+    """Add rows ``[b, e)`` to the bins of every axis with a non-zero scale (cleared or holding
+    earlier rows)."""
+    cmin4 = load4f(cb, 0)  # cb[0:3] (lane 3 is cb[3], unused)
+    scale4 = load4f(scales, 0)  # scales has 4 entries, the last 0
+    top4 = splat4f(np.float32(nb - 1))
+    use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
+    for i in range(b, e):
+        row = load8f(rows, ROW * i)
+        j = bin_index4(centroid4(rows, i), cmin4, scale4, top4)
+        if use0:
+            k = vget(j, 0)
+            bins_n[0, k] += 1
+            store8f(bins, (0 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (0 * bins.shape[1] + k) * ROW), row))
+        if use1:
+            k = vget(j, 1)
+            bins_n[1, k] += 1
+            store8f(bins, (1 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (1 * bins.shape[1] + k) * ROW), row))
+        if use2:
+            k = vget(j, 2)
+            bins_n[2, k] += 1
+            store8f(bins, (2 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (2 * bins.shape[1] + k) * ROW), row))
+
+
+@kernel
+def sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child):
+    """Cheapest bin boundary over the three axes: ``(axis, split_bin, sum_an)``, axis -1 when no
+    boundary leaves both sides non-empty; ``child[0], child[1]`` (rows) receive the child boxes.
+    ``rarea`` (``(3, n_bins)`` float32 scratch) holds the suffix costs ``A_R N_R``."""
+    stride = bins.shape[1]
+    for a in range(3):
+        acc = splat8f(-INF32)
+        cnt = 0
+        for j in range(nb - 1, 0, -1):
+            acc = vmax(load8f(bins, (a * stride + j) * ROW), acc)
+            cnt += bins_n[a, j]
+            rarea[a, j] = row_half_area(acc) * np.float32(cnt)
+    best = INF32
+    best_axis = -1
+    best_bin = -1
+    for a in range(3):
+        if scales[a] == 0:
+            continue
+        acc = splat8f(-INF32)
+        nl = 0
+        for j in range(nb - 1):
+            acc = vmax(load8f(bins, (a * stride + j) * ROW), acc)
+            nl += bins_n[a, j]
+            cost = row_half_area(acc) * np.float32(nl) + rarea[a, j + 1]
+            if 0 < nl < n and cost < best:
+                best = cost
+                best_axis = a
+                best_bin = j + 1
+    if best_axis >= 0:
+        left = splat8f(-INF32)
+        right = splat8f(-INF32)
+        for j in range(nb):
+            r = load8f(bins, (best_axis * stride + j) * ROW)
+            if j < best_bin:
+                left = vmax(r, left)
+            else:
+                right = vmax(r, right)
+        store8f(child, 0, left)
+        store8f(child, ROW, right)
+    return best_axis, best_bin, np.float64(best)
+
+
+@kernel
+def partition_row_bins(rows, b, e, axis, split_bin, cmin, scale, nb, child_cb):
+    """Hoare partition of rows ``[b, e)``: bin < ``split_bin`` first; returns the split position.
+    The doubled-centroid bounds of both sides go to ``child_cb[0], child_cb[1]`` (6 floats each)."""
+    l_lo = splat4f(INF32)
+    l_hi = splat4f(-INF32)
+    r_lo = splat4f(INF32)
+    r_hi = splat4f(-INF32)
+    i = b
+    j = e - 1
+    while True:
+        while i <= j and bin_index(rows[i, 4 + axis] - rows[i, axis], cmin, scale, nb) < split_bin:
+            c = centroid4(rows, i)
+            l_lo = vmin(c, l_lo)
+            l_hi = vmax(c, l_hi)
+            i += 1
+        while i <= j and bin_index(rows[j, 4 + axis] - rows[j, axis], cmin, scale, nb) >= split_bin:
+            c = centroid4(rows, j)
+            r_lo = vmin(c, r_lo)
+            r_hi = vmax(c, r_hi)
+            j -= 1
+        if i >= j:
+            break
+        ri = load8f(rows, ROW * i)
+        rj = load8f(rows, ROW * j)
+        store8f(rows, ROW * i, rj)
+        store8f(rows, ROW * j, ri)
+        c = centroid4(rows, i)
+        l_lo = vmin(c, l_lo)
+        l_hi = vmax(c, l_hi)
+        c = centroid4(rows, j)
+        r_lo = vmin(c, r_lo)
+        r_hi = vmax(c, r_hi)
+        i += 1
+        j -= 1
+    for a in range(3):
+        child_cb[0, a] = vget(l_lo, a)
+        child_cb[0, 3 + a] = vget(l_hi, a)
+        child_cb[1, a] = vget(r_lo, a)
+        child_cb[1, 3 + a] = vget(r_hi, a)
+    return i
