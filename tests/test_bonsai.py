@@ -170,3 +170,24 @@ def test_treelet_optimum_on_small_trees():
                 np.testing.assert_array_equal(nl[i], np.minimum(nl[nf[i]], nl[nf[i] + 1]))
                 np.testing.assert_array_equal(nu[i], np.maximum(nu[nf[i]], nu[nf[i] + 1]))
             assert got == pytest.approx(best([(lo[i], hi[i]) for i in range(n_leaves)]), rel=1e-6)
+
+
+@pytest.mark.parametrize("method", ["bonsai", "bonsais"])
+def test_binned_mini_trees(method):
+    """``mini_trees="binned"``: every group built by binned SAH over its rows (vector kernels);
+    a sound tree, exact hits, and an SAH near the sweep's."""
+    from conftest import rays_at, triangle_soup
+    from reference import brute_force_closest
+
+    v, f = triangle_soup(30000, seed=3, spread=40)
+    sweep = bonsai_bvh.build(v, f, method=method)
+    bvh = bonsai_bvh.build(v, f, method=method, mini_trees="binned")
+    assert bvh.check() == []
+    assert bvh.options["mini_trees"] == "binned"
+    assert bvh.sah() <= 1.05 * sweep.sah()
+    o, d = rays_at(v, 300, seed=4)
+    ref = brute_force_closest(v, f, o, d)
+    np.testing.assert_array_equal(bvh.intersect(o, d).face, ref[1])
+    np.testing.assert_array_equal(bvh.intersect(o, d).t, ref[0])
+    with pytest.raises(ValueError, match="mini_trees must be one of"):
+        bonsai_bvh.build(v, f, method=method, mini_trees="median")

@@ -161,6 +161,9 @@ class BonsaiOptions(BuildOptions):
     top_treelets: int = option(2, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
                                "the top tree (0: the sweep's top tree as it is; 2 measured: bonsai's SAH -4 %, work "
                                "per ray -3 to -4 % on the 14 scenes)", "int", 0, 16)
+    mini_trees: str = option("sweep", "how each group's mini tree is built: 'sweep' (the paper's improved sweep "
+                             "SAH) or 'binned' (binned SAH over 32-byte rows, vector code)", "choice", None, None,
+                             choices=("sweep", "binned"))
 
 
 @dataclass(frozen=True)

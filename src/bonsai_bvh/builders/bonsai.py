@@ -36,6 +36,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
+from ..kernels.bins import pack_range, rows_box, rows_centroid_bounds, unpack_range
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.rows import REF_BYTES, centroid_bounds, midpoint_plane, partition_plane
 from ..kernels.sort import argsort_float32
@@ -43,6 +44,7 @@ from ..layouts.binary import compact, new_pool
 from ..options import BonsaiOptions
 from ..registry import register_builder
 from . import topdown
+from .binned import binned_subtree
 from .common import BuildResult, PhaseTimer, References
 from .sweep import pack_boxes, sort_axes, sweep_subtree, write_box
 
@@ -176,12 +178,40 @@ MINI_TREE_SCRATCH_BYTES = 32 + 12 + 4 + 4 + 4 + 8 + 4 + 1 + 4 + 28
 the sweep's areas, flags and partition buffer, and ``reorder_rows``' copy."""
 
 
+@kernel
+def build_group_binned(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf,
+                       max_leaf):
+    """The mini tree of group ``[b, e)`` by binned SAH over its 32-byte rows (``binned.py``'s
+    vector kernels), root at pool slot ``2b``; the group's rows end in leaf order."""
+    n = e - b
+    rows = np.empty((n, 8), np.float32)
+    pack_range(lower, upper, face, b, e, rows)
+    cb = np.empty(6, np.float32)
+    rows_centroid_bounds(rows, 0, n, cb)
+    box = np.empty(8, np.float32)
+    rows_box(rows, 0, n, box)
+    for k in range(3):
+        p_lower[2 * b, k] = -box[k]
+        p_upper[2 * b, k] = box[4 + k]
+    binned_subtree(rows, 2 * b, 0, n, topdown.START, cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
+                   min_leaf, max_leaf)
+    for s in range(2 * b, 2 * e - 1):  # leaves index rows of the group: local -> global
+        if p_count[s] > 0:
+            p_first[s] += b
+    unpack_range(rows, lower, upper, face, b, e)
+
+
 @parallel_kernel
-def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf, max_leaf):
-    """``build_group`` for every group ``(b, e)`` in parallel."""
+def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_count, binned, n_bins, ct, ci,
+                     min_leaf, max_leaf):
+    """``build_group`` (sweep SAH) or ``build_group_binned`` for every group ``(b, e)`` in parallel."""
     for g in prange(groups.shape[0]):
-        build_group(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count, ct, ci,
-                    min_leaf, max_leaf)
+        if binned:
+            build_group_binned(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count,
+                               n_bins, ct, ci, min_leaf, max_leaf)
+        else:
+            build_group(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count, ct, ci,
+                        min_leaf, max_leaf)
 
 
 # ---------------------------------------------------------------- phase C: pruning
@@ -315,7 +345,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     with timer.phase("mini trees"), topdown.dynamic_schedule():
         pool = new_pool(2 * cap - 1, workspace)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
-        build_mini_trees(lower, upper, face, by_size, *pool, *opts.cost_args())
+        build_mini_trees(lower, upper, face, by_size, *pool, opts.mini_trees == "binned", 32, *opts.cost_args())
     with timer.phase("pruning"):
         roots = np.ascontiguousarray(2 * groups[:, 0])
         thr, rounds = choose_pruning(pool, roots, float(opts.pruning_threshold), bool(opts.pruning_repeat))

@@ -41,27 +41,53 @@ def vtoint(typingctx, v):
     return out(v), codegen
 
 
+@inline
+def pack_row(lower, upper, face, i, rows, k, ints):
+    for a in range(3):
+        rows[k, a] = -lower[i, a]
+        rows[k, 4 + a] = upper[i, a]
+    ints[k, 3] = face[i]
+    rows[k, 7] = 0.0
+
+
+@inline
+def unpack_row(rows, k, ints, lower, upper, face, i):
+    for a in range(3):
+        lower[i, a] = -rows[k, a]
+        upper[i, a] = rows[k, 4 + a]
+    face[i] = ints[k, 3]
+
+
 @parallel_kernel
 def pack_rows(lower, upper, face, rows):
-    """``rows[i] = -lower[i], face[i] (bits), upper[i], 0``."""
+    """``rows[i] = -lower[i], face[i] (bits), upper[i], 0``, in parallel."""
     ints = rows.view(np.int32)
     for i in prange(lower.shape[0]):
-        for a in range(3):
-            rows[i, a] = -lower[i, a]
-            rows[i, 4 + a] = upper[i, a]
-        ints[i, 3] = face[i]
-        rows[i, 7] = 0.0
+        pack_row(lower, upper, face, i, rows, i, ints)
 
 
 @parallel_kernel
 def unpack_rows(rows, lower, upper, face):
-    """The inverse of :func:`pack_rows`."""
+    """The inverse of :func:`pack_rows`, in parallel."""
     ints = rows.view(np.int32)
     for i in prange(rows.shape[0]):
-        for a in range(3):
-            lower[i, a] = -rows[i, a]
-            upper[i, a] = rows[i, 4 + a]
-        face[i] = ints[i, 3]
+        unpack_row(rows, i, ints, lower, upper, face, i)
+
+
+@kernel
+def pack_range(lower, upper, face, b, e, rows):
+    """``pack_rows`` of rows ``[b, e)`` into ``rows[0:e - b]``, serial (inside a parallel task)."""
+    ints = rows.view(np.int32)
+    for i in range(b, e):
+        pack_row(lower, upper, face, i, rows, i - b, ints)
+
+
+@kernel
+def unpack_range(rows, lower, upper, face, b, e):
+    """The inverse of :func:`pack_range`, serial."""
+    ints = rows.view(np.int32)
+    for i in range(b, e):
+        unpack_row(rows, i - b, ints, lower, upper, face, i)
 
 
 @inline
