@@ -211,25 +211,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         elif cnt == 0:
             mask = packet_node_test8(nodes, cur * stride, o_near, o_far, pb, lo_t, t_hi, dist)
             if mask != 0:
-                node = cur
-                nh = 0
-                m = mask
-                while m != 0:  # near to far by the packet's entry (stable in slot order)
-                    c = ctz(m)
-                    m &= m - 1
-                    t0 = dist[c]
-                    j = nh
-                    while j > 0 and hd[j - 1] > t0:
-                        hd[j] = hd[j - 1]
-                        hc[j] = hc[j - 1]
-                        hn[j] = hn[j - 1]
-                        hs[j] = hs[j - 1]
-                        j -= 1
-                    hd[j] = t0
-                    hc[j] = ints[node, 6 * width + c]
-                    hn[j] = ints[node, 7 * width + c]
-                    hs[j] = node * 8 + c
-                    nh += 1
+                nh = order_children(ints, cur, width, mask, dist, hd, hc, hn, hs)  # near to far
                 for j in range(nh - 1, 0, -1):
                     st_node[sp] = hc[j]
                     st_cnt[sp] = hn[j]
@@ -321,7 +303,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
         for i in range(b, e):
             t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
                                                dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
-                                               hd, hc, hn, o_near, o_far, rk)
+                                               hd, hc, hn, hs, o_near, o_far, rk)
             out_t[i] = t
             out_face[i] = f
             out_u[i] = u

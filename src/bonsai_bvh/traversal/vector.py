@@ -209,9 +209,9 @@ def leaf_any(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, 
 
 
 @inline
-def order_children(ints, node, width, mask, dist, hd, hc, hn):
-    """The children of ``mask`` sorted near to far by entry distance into ``hd, hc, hn``
-    (insertion, stable in child order); returns how many."""
+def order_children(ints, node, width, mask, dist, hd, hc, hn, hs):
+    """The children of ``mask`` sorted near to far by entry distance into ``hd, hc, hn`` and their
+    slots ``node * 8 + c`` into ``hs`` (insertion, stable in child order); returns how many."""
     nh = 0
     while mask != 0:
         c = ctz(mask)
@@ -222,17 +222,19 @@ def order_children(ints, node, width, mask, dist, hd, hc, hn):
             hd[j] = hd[j - 1]
             hc[j] = hc[j - 1]
             hn[j] = hn[j - 1]
+            hs[j] = hs[j - 1]
             j -= 1
         hd[j] = t0
         hc[j] = ints[node, 6 * width + c]
         hn[j] = ints[node, 7 * width + c]
+        hs[j] = node * 8 + c
         nh += 1
     return nh
 
 
 @inline
 def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, st_t, dist,
-                hd, hc, hn, o_near, o_far, rk):
+                hd, hc, hn, hs, o_near, o_far, rk):
     """Closest hit of one ray: ``(t, face, u, v, node_visits, triangle_tests)``; ``face = -1`` and
     ``t = inf`` for a miss. ``st_*`` is the stack (``stack_size`` entries), ``dist, hd, hc, hn``
     scratch of ``W`` entries, ``o_near, o_far`` 3 and ``rk`` 9 int64 entries."""
@@ -278,7 +280,7 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
                     cur = ints[node, 6 * width + k]
                     cnt = ints[node, 7 * width + k]
                     continue
-                nh = order_children(ints, node, width, mask, dist, hd, hc, hn)
+                nh = order_children(ints, node, width, mask, dist, hd, hc, hn, hs)
                 for j in range(nh - 1, 0, -1):  # far to near, the nearest visited next
                     st_node[sp] = hc[j]
                     st_cnt[sp] = hn[j]
@@ -311,7 +313,8 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
 
 
 @inline
-def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, hd, hc, hn, o_near, o_far, rk):
+def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, hd, hc, hn, hs, o_near,
+            o_far, rk):
     """Whether the ray hits any triangle with ``t_min <= t <= t_max``: ``(hit, node_visits,
     triangle_tests)``. Children are visited far to near, as in the scalar tracer (any hit ends the
     search; see ``traversal/wide.py`` for why far first)."""
@@ -350,7 +353,7 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
                     cur = ints[node, 6 * width + k2]
                     cnt = ints[node, 7 * width + k2]
                     continue
-                nh = order_children(ints, node, width, mask, dist, hd, hc, hn)
+                nh = order_children(ints, node, width, mask, dist, hd, hc, hn, hs)
                 for j in range(nh - 1):  # near to far, the farthest visited next
                     st_node[sp] = hc[j]
                     st_cnt[sp] = hn[j]
@@ -387,13 +390,14 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
         hd = np.empty(8, np.float32)
         hc = np.empty(8, np.int32)
         hn = np.empty(8, np.int32)
+        hs = np.empty(8, np.int32)
         o_near = np.empty(3, np.int64)
         o_far = np.empty(3, np.int64)
         rk = np.empty(9, np.int64)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
                                                dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
-                                               hd, hc, hn, o_near, o_far, rk)
+                                               hd, hc, hn, hs, o_near, o_far, rk)
             out_t[i] = t
             out_face[i] = f
             out_u[i] = u
@@ -416,12 +420,14 @@ def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out
         hd = np.empty(8, np.float32)
         hc = np.empty(8, np.int32)
         hn = np.empty(8, np.int32)
+        hs = np.empty(8, np.int32)
         o_near = np.empty(3, np.int64)
         o_far = np.empty(3, np.int64)
         rk = np.empty(9, np.int64)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
-                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, o_near, o_far, rk)
+                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, o_near, o_far,
+                                  rk)
             out_hit[i] = h
             if keep:
                 out_stats[i, 0] = vis
