@@ -1,4 +1,4 @@
-"""The ``bonsai-bvh`` command line: ``demo``, ``info``, ``build``, ``render``, ``bench``, ``methods``.
+"""The ``bonsai-bvh`` command line: ``demo``, ``info``, ``build``, ``render``, ``bench``, ``map``, ``methods``.
 
 It calls the public API only. A ``MESH`` argument is a file ``load_mesh`` reads (.obj .ply .stl
 .off .glb .gltf, optionally .gz, or an instance .json) or the word ``demo`` for the built-in scene.
@@ -333,7 +333,68 @@ def _bench_queries(args) -> int:
     return 0
 
 
+def _mesh_files(items):
+    """``map``'s arguments: mesh files, and folders (their mesh files, sorted; not recursive)."""
+    from .io import SUPPORTED_SUFFIXES
+
+    out = []
+    for it in items:
+        p = Path(it)
+        if p.is_dir():
+            out += sorted(str(q) for q in p.iterdir() if q.is_file()
+                          and any(q.name.lower().endswith(s) or q.name.lower().endswith(s + ".gz")
+                                  for s in SUPPORTED_SUFFIXES))
+        elif p.exists():
+            out.append(str(p))
+        else:
+            raise FileNotFoundError(f"{it}: no such mesh file or folder")
+    if not out:
+        raise ValueError(f"no mesh files ({', '.join(SUPPORTED_SUFFIXES)}, optionally .gz) in {', '.join(items)}")
+    return out
+
+
+def cmd_map(args) -> int:
+    try:
+        import distributed
+
+        from . import dask as bdask
+    except ImportError as exc:
+        raise ValueError(f"map needs Dask: pip install 'bonsai-bvh[dask]' ({exc})") from None
+    paths = _mesh_files(args.meshes)
+    query = bdask.SampleQuery(args.query, args.points, padding=args.padding)
+    opts = _options(args.option)
+    load = {name: getattr(args, name) for name in ("max_bytes", "max_triangles", "max_instances")
+            if getattr(args, name) is not None}
+    if args.allow_outside:
+        load["allow_outside"] = True
+    cluster = None
+    if args.scheduler:
+        client = distributed.Client(args.scheduler, timeout="30s")
+        where = f"scheduler {args.scheduler}, {len(client.nthreads())} workers"
+    else:
+        cluster = bdask.local_cluster(args.workers, n_threads=args.threads)
+        client = distributed.Client(cluster)
+        where = f"local cluster of {len(cluster.workers)} worker processes"
+    try:
+        print(f"map: {len(paths)} meshes, query {query.query}, {query.n_points:,} points each, {args.method} trees, "
+              f"-> {args.out} ({where})", file=sys.stderr)
+        report = bdask.map_meshes(paths, query, args.out, method=args.method, build_options=opts, load_options=load,
+                                  format=args.format, seed=args.seed,
+                                  n_threads=args.threads if args.scheduler else None, overwrite=args.overwrite,
+                                  client=client, progress=not args.quiet)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    print(report.summary())
+    for rec in report.failed:
+        print(f"  failed: {rec['mesh']} ({rec['stage']}): {rec['error']}")
+    return 0 if report.ok else 1
+
+
 def make_parser() -> argparse.ArgumentParser:
+    import textwrap
+
     from . import __version__
     from .views import VIEWS
 
@@ -412,6 +473,53 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--query-points", type=int, default=100_000,
                     help="points for --queries' closest point and contains (default 100000)")
     sp.set_defaults(func=cmd_bench)
+
+    sp = sub.add_parser(
+        "map", help="a dataset on Dask: per mesh file, build a tree, sample points, write their sdf / occupancy / "
+        "closest point (needs bonsai-bvh[dask])", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="\n".join([textwrap.fill(
+            "For every mesh file: load it (with the limits below), build a tree, sample --points points uniformly "
+            "in its bounding box grown by --padding on every side (seeded by the file name and --seed: the same "
+            "points on every run and machine) and write OUT/<file name>.npz (.zarr with --format zarr) with "
+            "points (n, 3) float32, bounds (2, 3) float32 (the box sampled), meta (JSON) and, by --query:", 79),
+            "  sdf        sdf (n,) float64: signed distance, negative inside (winding-number sign)",
+            "  occupancy  inside (n,) bool: winding number >= 0.5 ('contains' is the same)",
+            "  closest    closest (n, 3) float64, face (n,) int32, distance (n,) float64",
+            textwrap.fill(
+                "OUT/report.jsonl gets a line per mesh (done, or failed with its error: a mesh that fails does not "
+                "stop the others) and OUT/map.json says what the job is. A rerun skips the meshes already written "
+                "(outputs are written atomically) and refuses to mix another job into OUT unless --overwrite. "
+                "Without --scheduler it starts a local cluster of --workers processes (Ctrl-C stops it). Exit "
+                "status 1 when a mesh failed.", 79)]))
+    sp.add_argument("meshes", nargs="+", metavar="FOLDER", help="folders of mesh files (not recursive) or files")
+    sp.add_argument("--query", choices=("sdf", "occupancy", "contains", "closest"), default="sdf")
+    sp.add_argument("--points", type=_positive_int, default=100_000, help="points per mesh (default 100000)")
+    sp.add_argument("--out", required=True, help="output folder (created)")
+    sp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a running Dask scheduler, e.g. tcp://10.0.0.1:8786 (default: start a local cluster)")
+    sp.add_argument("--workers", type=_positive_int, default=None,
+                    help="worker processes of the local cluster (default: the cores)")
+    sp.add_argument("--threads", "-t", type=_positive_int, default=None,
+                    help="Numba threads per worker (default: local cluster: cores / workers; a scheduler: each "
+                         "worker's own setting)")
+    sp.add_argument("--method", "-m", default="binned", help="builder (see 'bonsai-bvh methods')")
+    sp.add_argument("--option", "-O", action="append", metavar="NAME=VALUE", help="builder option")
+    sp.add_argument("--padding", type=float, default=0.05,
+                    help="fraction of the box size added on each side of the sampled box (default 0.05)")
+    sp.add_argument("--seed", type=int, default=0, help="mixed into every mesh's seed (default 0)")
+    sp.add_argument("--format", choices=("npz", "zarr"), default="npz", help="output format (zarr needs zarr)")
+    sp.add_argument("--overwrite", action="store_true", help="recompute every mesh, even those already written")
+    sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    limits = sp.add_argument_group("limits of the mesh files (load_mesh's keywords)")
+    limits.add_argument("--max-bytes", type=_byte_count, default=None,
+                        help="most bytes read after decompression, over every file referred to (default 512M)")
+    limits.add_argument("--max-triangles", type=_positive_int, default=None,
+                        help="most triangles, counted before they are built (default 33554432)")
+    limits.add_argument("--max-instances", type=_positive_int, default=None,
+                        help="most mesh placements: glTF nodes, instance entries (default 1000000)")
+    limits.add_argument("--allow-outside", action="store_true",
+                        help="read files a glTF or instance file refers to outside its folder")
+    sp.set_defaults(func=cmd_map)
 
     sp = sub.add_parser("methods", help="list the builders and their options")
     sp.set_defaults(func=cmd_methods)
