@@ -20,10 +20,16 @@ Fuzzers here:
     levels, with and without a recomputed digest; a tree that loads must trace the hits of
     testing every triangle.
 
+``api`` (``api.py``)
+    Hostile arrays, options and rays through ``build``, the queries and both tracers: odd dtypes,
+    shapes, layouts and values (NaN, inf, out of range, denormal, duplicates, degenerate
+    triangles), misspelled and out-of-range options; a result that is returned must be right (a
+    sound tree, the hits of testing every triangle).
+
 Run ``python -m tests.fuzz --help`` from the repository root.
 """
 
-from . import files, npz  # noqa: E402
+from . import api, files, npz  # noqa: E402
 
 #: name -> fuzzer module; add new fuzzers here.
-FUZZERS = {files.NAME: files, npz.NAME: npz}
+FUZZERS = {files.NAME: files, npz.NAME: npz, api.NAME: api}

@@ -77,11 +77,16 @@ def bin_of(c, cmin, scale, nb):
 
 @kernel
 def bin_scales(cb, nb, scales):
-    """Per-axis bin scale into ``scales`` (0 for an axis of zero centroid extent)."""
+    """Per-axis bin scale into ``scales``: 0 for an axis of zero centroid extent, and for one so
+    small (denormal) that the scale overflows float32: every centroid but the lowest would land in
+    the last bin, and peeling one reference off per level builds a chain (found by the api fuzzer:
+    depth 73 for 94 triangles of coordinates near 1e-42). Such an axis counts as flat; when all
+    three are, the node is split at the median."""
     k = np.float32(nb) * np.float32(0.9999)
     for a in range(3):
         ext = cb[3 + a] - cb[a]
-        scales[a] = k / ext if ext > 0 else np.float32(0)
+        s = k / ext if ext > 0 else np.float32(0)
+        scales[a] = s if s < np.float32(np.inf) else np.float32(0)
 
 
 @kernel

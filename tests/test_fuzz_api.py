@@ -1,0 +1,33 @@
+"""Short run of the api fuzzer (``tests/fuzz/api.py``: hostile arrays, options and rays through
+``build``, the queries and both tracers) and the cases it found, kept as reproducers. The long
+run: ``python -m tests.fuzz api --cases 20000``."""
+
+from __future__ import annotations
+
+import numpy as np
+from fuzz import api, harness
+
+import bonsai_bvh
+
+
+def test_api_fuzzer_short_run():
+    """150 cases: each raises ValueError / TypeError, or returns a sound tree and the hits of
+    testing every triangle."""
+    api.warm_up()
+    report = harness.run("api", 150, seed=20251215)
+    assert report["findings"] == [], harness.summary(report)
+    assert report["outcomes"].get("ok", 0) > 30 and report["outcomes"].get("refused", 0) > 30
+
+
+def test_denormal_coordinates_do_not_chain():
+    """Found by the api fuzzer (seed 0, case 72): triangles with coordinates near 1e-42 made the bin
+    scale overflow to inf, every centroid but the lowest fell in the last bin, and binned built a
+    chain (depth 42 for 46 triangles)."""
+    rng = np.random.default_rng(3)
+    v = ((rng.random((300, 3)) * 4)[:, None, :] + rng.standard_normal((300, 3, 3)) * 0.3).reshape(-1, 3)
+    v = (v * 1e-42).astype(np.float32)
+    f = np.arange(len(v), dtype=np.int32).reshape(-1, 3)
+    for method in ("binned", "binned_pre"):
+        bvh = bonsai_bvh.build(v, f, method=method)
+        assert bvh.depth <= 2 * np.log2(len(f)) + 2, (method, bvh.depth)
+        assert bvh.check() == []
