@@ -52,14 +52,16 @@ def table(sc: dict) -> str:
 
 def markdown(sc: dict) -> str:
     """A Markdown table of one scene (for BENCHMARKS.md)."""
-    cols = ["builder", "threads", "build ms", "SAH", "refs/tri", "nodes", "peak MiB"] + [
+    cols = ["builder", "threads", "build ms", "+ to trace ms", "SAH", "refs/tri", "nodes", "peak MiB"] + [
         f"{a} {k}" for a, k in RAY_COLUMNS] + ["mismatch"]
     out = [f"#### {sc['scene']} ({sc['triangles']:,} triangles)", "",
            "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for name, t, r, peer in _rows(sc):
         mem = (sc.get("peer_memory", {}).get(name) or {}).get("peak_rss_bytes") if peer else (
             (r.get("memory") or {}).get("peak_rss_bytes"))
+        prep = r.get("prepare_seconds")
         cells = [f"**{name}**" if not peer else name, str(t), f"{r['build_seconds'] * 1e3:.1f}",
+                 "" if peer or prep is None else f"{prep * 1e3:.1f}",
                  "" if peer else f"{r['sah']:.2f}", "" if peer else f"{r['references_per_triangle']:.3f}",
                  "" if peer else f"{r['nodes']:,}", f"{mem / 2**20:.0f}" if mem is not None else ""]
         cells += [f"{_rate(r, a, k):.2f}" for a, k in RAY_COLUMNS] + [_mismatch(r)]
@@ -93,13 +95,14 @@ def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) 
             if name == reference:
                 continue
             a = acc.setdefault(name, {"build": [], "big": [], **{f"{s}/{k}": [] for s, k in SUMMARY_COLUMNS}})
-            ratio = r["build_seconds"] / ref["build_seconds"]
+            # ours: the build plus the traceable structure, as Embree's commit includes it
+            ratio = r.get("ready_seconds", r["build_seconds"]) / ref["build_seconds"]
             a["build"].append(ratio)
             if sc["triangles"] > big:
                 a["big"].append(ratio)
             for s, k in SUMMARY_COLUMNS:
                 a[f"{s}/{k}"].append(_rate(r, s, k) / _rate(ref, s, k))
-    head = ["builder", f"build / {reference}", f"build / {reference} (> {big // 1000}K triangles)"] + [
+    head = ["builder", f"build + structure / {reference}", f"build + structure / {reference} (> {big // 1000}K triangles)"] + [
         f"{s} {k} rays/s / {reference}" for s, k in SUMMARY_COLUMNS]
     out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
     names = [m for m in data.get("methods", []) if m in acc] + [p for p in acc if p not in data.get("methods", [])]

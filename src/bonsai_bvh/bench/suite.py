@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._runtime import thread_limit
 from ..rays import random_rays, secondary_rays
 
 RAY_SETS = ("primary", "ao", "diffuse")
@@ -135,6 +136,9 @@ def _trace_ours(bvh, rays, threads, repeats):
                      "any_rays_per_s": len(o) / _median_time(
                          lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads), repeats),
                      **work, "_hits": (hits.t, hits.face), "_occ": occ}
+        if name == "primary":  # camera rays in row order: the packet tracer's case
+            out[name]["closest_packet_rays_per_s"] = len(o) / _median_time(
+                lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads, packets=True), repeats)
     return out
 
 
@@ -225,12 +229,20 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
         for t in threads:
             build(mesh, method=m, n_threads=t)  # warm-up (JIT compilation excluded)
             builds = [build(mesh, method=m, n_threads=t) for _ in range(repeats)]
+            # the traceable structure (collapse, node records, leaf blocks) is part of what Embree's
+            # commit does: timed per build, at the build's thread count
+            with thread_limit(t):
+                prep = [sum(b.prepare().values()) for b in builds]
             bvh = builds[-1]
             st = bvh.stats()
             phases = {k: float(np.median([b.phases.get(k, 0.0) for b in builds])) for k in bvh.phases}
+            phases.update({k: float(np.median([b.trace_phases.get(k, 0.0) for b in builds]))
+                           for k in bvh.trace_phases})
             tr = _trace_ours(bvh, rays, t, trace_repeats)
             row = {"method": m, "threads": t, "build_seconds": float(np.median([b.build_seconds for b in builds])),
-                   "build_seconds_all": [b.build_seconds for b in builds], "phases": phases,
+                   "build_seconds_all": [b.build_seconds for b in builds], "prepare_seconds": float(np.median(prep)),
+                   "ready_seconds": float(np.median([b.build_seconds + p for b, p in zip(builds, prep)])),
+                   "phases": phases,
                    "sah": st["sah"], "references": st["references"], "references_per_triangle": st["references_per_triangle"],
                    "nodes": st["nodes"], "depth": st["depth"], "bytes": st["bytes"], "builder": st["builder"],
                    "traces": {k: _public(v) for k, v in tr.items()}}
@@ -242,7 +254,8 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
                                             for k in RAY_SETS}
             row["compared_with"] = reference[0]
             scene["methods"].append(row)
-            log(f"  {m:>10} t={t} build {row['build_seconds'] * 1e3:8.1f} ms  SAH {row['sah']:8.2f}  "
+            log(f"  {m:>10} t={t} build {row['build_seconds'] * 1e3:8.1f} ms (+{row['prepare_seconds'] * 1e3:.1f} to trace)  "
+                f"SAH {row['sah']:8.2f}  "
                 f"refs {row['references_per_triangle']:5.3f}  " + "  ".join(
                     f"{k} {row['traces'][k]['closest_rays_per_s'] / 1e6:6.2f}/{row['traces'][k]['any_rays_per_s'] / 1e6:6.2f}"
                     for k in RAY_SETS))
