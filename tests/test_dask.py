@@ -183,6 +183,8 @@ def test_tree_sent_once_per_worker(client):
     bvh.refit(bvh.vertices * np.float32(2.0))  # a refit tree is sent again
     assert bd.scatter_tree(bvh) is not fut
     _same_hits(bd.intersect(bvh, o * 2, d, chunk_size=2000).compute(), bvh.intersect(o * 2, d))
+    assert sum(bd.forget_trees().values()) >= 2 and not any(client.run(_kept_trees).values())
+    _same_hits(bd.intersect(bvh, o * 2, d, chunk_size=2000).compute(), bvh.intersect(o * 2, d))  # unpickled again
 
 
 def test_shared_path(client, soup_bvh, tmp_path):
