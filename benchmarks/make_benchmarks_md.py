@@ -1,7 +1,7 @@
 """Write BENCHMARKS.md from a ``bonsai-bvh bench`` run: the tables of every scene, the machine, the
 command, and for each claim of the paper whether these numbers confirm it.
 
-    python benchmarks/make_benchmarks_md.py bench-out/bench.json [--work work.json] [--notes notes.md] > BENCHMARKS.md
+    python benchmarks/make_benchmarks_md.py bench-out/bench.json [--work work.json] [--notes notes.md] [--appendix queries.md] > BENCHMARKS.md
 
 The table of trace work per ray comes from the run itself, or with ``--work`` from the JSON of
 ``benchmarks/bench_work.py --json``;
@@ -172,6 +172,8 @@ def main(argv=None):
     ap.add_argument("bench_json")
     ap.add_argument("--work", help="JSON written by benchmarks/bench_work.py --json")
     ap.add_argument("--notes", help="a Markdown file inserted after the summary")
+    ap.add_argument("--appendix", action="append", default=[],
+                    help="a Markdown file printed at the end (repeatable), e.g. benchmarks/queries.md")
     a = ap.parse_args(argv)
     data = json.loads(Path(a.bench_json).read_text())
     m = data["machine"]
@@ -182,8 +184,8 @@ def main(argv=None):
     print(f"- Machine: {m['cpu']}, {m['cores']} cores, {m.get('memory_bytes', 0) / 2**30:.0f} GiB; Python {m['python']}, "
           f"numpy {m['numpy']}, numba {m['numba']}; {m['platform']}.")
     print(f"- Command of this run: `bonsai-bvh {' '.join(data['argv'][1:])}`. To reproduce the whole page: "
-          "`bonsai-bvh bench ../shared/scenes --out bench-out`, then `python benchmarks/make_benchmarks_md.py "
-          "bench-out/bench.json --notes benchmarks/notes.md > BENCHMARKS.md`. This run's JSON is "
+          "that command with `--out bench-out`, then `python benchmarks/make_benchmarks_md.py "
+          "bench-out/bench.json --notes benchmarks/notes.md --appendix benchmarks/queries.md > BENCHMARKS.md`. This run's JSON is "
           "`benchmarks/results/bench.json`, its plots are in `benchmarks/plots/`.")
     descr = {}
     for sc in data["scenes"]:
@@ -206,13 +208,14 @@ def main(argv=None):
         print(Path(a.notes).read_text().rstrip() + "\n")
     rows = json.loads(Path(a.work).read_text()) if a.work else work_rows(data)
     methods = list(rows[0]["methods"])
+    base = "sweep" if "sweep" in methods else methods[0]  # a run without the sweep: its first builder
     print("## Trace work per ray\n")
     print("Node visits plus triangle tests per ray (the traversal's statistics mode, deterministic, so it "
-          "compares the trees where timings on a shared machine are noisy), relative to `sweep`: primary "
+          f"compares the trees where timings on a shared machine are noisy), relative to `{base}`: primary "
           "(closest hit) / AO (any hit) / diffuse (closest hit) rays" + (
               f", from `{Path(a.work).name}` (`python benchmarks/bench_work.py --json work.json`)" if a.work
               else ", on the rays of this run") + ".\n")
-    print(work_markdown(rows, methods))
+    print(work_markdown(rows, methods, base=base))
     print()
     print("## The paper's claims against these numbers\n")
     print("\n".join(claims(data)))
@@ -225,6 +228,8 @@ def main(argv=None):
         print("## Plots\n")
         for p in data["plots"]:
             print(f"![{Path(p).stem}](benchmarks/plots/{Path(p).name})")
+    for extra in a.appendix:
+        print("\n" + Path(extra).read_text().rstrip())
 
 
 if __name__ == "__main__":

@@ -85,7 +85,11 @@ MUTANTS = [
     Mutant("SIMD padding lanes tested", "traversal/vector.py",
            (("        valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1\n        # tested",
              "        valid = np.int64(15)\n        # tested"),),
-           why="the zero triangles padding a leaf's last block are hit (face -1)"),
+           why="equivalent (measured: survived 295 tests): a padding lane holds a point triangle at the origin, "
+               "whose edge functions are exactly 0 for every ray, so it goes to the float64 test as a special lane "
+               "and is rejected there (determinant 0); the mask only saves that detour, and the work counts "
+               "count a block's real triangles",
+           equivalent=True),
     Mutant("SIMD culls with the interval only", "traversal/vector.py",
            (("            if best_f >= 0:\n                cull = widen(best_t, MARGIN)\n", ""),),
            why="no cull by the best hit: more work per ray (the pins, the scalar comparison)"),
