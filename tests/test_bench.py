@@ -89,7 +89,14 @@ def test_summary_is_geometric_mean_against_embree():
     md = report.summary_markdown({"threads": [1, 2], "methods": ["binned"], "scenes": scenes})
     row = [ln for ln in md.splitlines() if "binned" in ln][0]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[1:] == ["4.00", "8.00", "0.50", "0.50", "0.50"]
+    assert cells[1:] == ["4.00", "8.00", "0.50", "0.50", "0.50", "-"]  # no packet rates: "-"
+    # packets at 1x and 4x the single rays: against Embree's single rays 0.5 and 2.0, geomean 1
+    for sc, k in zip(scenes, (1, 4)):
+        tr = sc["methods"][0]["traces"]["primary"]
+        tr["closest_packet_rays_per_s"] = k * tr["closest_rays_per_s"]
+    md = report.summary_markdown({"threads": [1, 2], "methods": ["binned"], "scenes": scenes})
+    row = [ln for ln in md.splitlines() if "binned" in ln][0]
+    assert [c.strip() for c in row.strip("|").split("|")][-1] == "1.00"
 
 
 def test_work_table_relative_to_sweep():

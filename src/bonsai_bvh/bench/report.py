@@ -83,7 +83,8 @@ SUMMARY_COLUMNS = (("primary", "closest"), ("diffuse", "closest"), ("ao", "any")
 def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) -> str:
     """Geometric means over the scenes of a run, each method and peer against ``reference`` measured in
     the same run at the largest thread count: build time ratio (all scenes and scenes over ``big``
-    triangles) and ray-throughput ratios for :data:`SUMMARY_COLUMNS`."""
+    triangles), ray-throughput ratios for :data:`SUMMARY_COLUMNS`, and primary rays traced in packets
+    (``packets=True``) against the reference's single rays ("-" for a row without them)."""
     t = max(data["threads"])
     acc: dict[str, dict[str, list]] = {}
     for sc in data["scenes"]:
@@ -94,7 +95,8 @@ def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) 
         for name, r in rows.items():
             if name == reference:
                 continue
-            a = acc.setdefault(name, {"build": [], "big": [], **{f"{s}/{k}": [] for s, k in SUMMARY_COLUMNS}})
+            a = acc.setdefault(name, {"build": [], "big": [], "packets": [],
+                                      **{f"{s}/{k}": [] for s, k in SUMMARY_COLUMNS}})
             # ours: the build plus the traceable structure, as Embree's commit includes it
             ratio = r.get("ready_seconds", r["build_seconds"]) / ref["build_seconds"]
             a["build"].append(ratio)
@@ -102,8 +104,10 @@ def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) 
                 a["big"].append(ratio)
             for s, k in SUMMARY_COLUMNS:
                 a[f"{s}/{k}"].append(_rate(r, s, k) / _rate(ref, s, k))
+            if "closest_packet_rays_per_s" in r["traces"]["primary"]:  # ours with packets, against single rays
+                a["packets"].append(_rate(r, "primary", "closest_packet") / _rate(ref, "primary", "closest"))
     head = ["builder", f"build + structure / {reference}", f"build + structure / {reference} (> {big // 1000}K triangles)"] + [
-        f"{s} {k} rays/s / {reference}" for s, k in SUMMARY_COLUMNS]
+        f"{s} {k} rays/s / {reference}" for s, k in SUMMARY_COLUMNS] + [f"primary closest, packets / {reference}"]
     out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
     names = [m for m in data.get("methods", []) if m in acc] + [p for p in acc if p not in data.get("methods", [])]
     for name in names:
@@ -111,6 +115,7 @@ def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) 
         cells = [name if name not in data.get("methods", []) else f"**{name}**"]
         cells += [f"{_geomean(a[c]):.2f}" for c in ("build", "big")]
         cells += [f"{_geomean(a[f'{s}/{k}']):.2f}" for s, k in SUMMARY_COLUMNS]
+        cells.append(f"{_geomean(a['packets']):.2f}" if len(a["packets"]) == len(a["build"]) else "-")
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 
