@@ -216,7 +216,9 @@ def test_thread_count_does_not_change_the_tree():
     np.testing.assert_array_equal(a.prim_ids, b.prim_ids)
     np.testing.assert_array_equal(a.ref_lower, b.ref_lower)
     np.testing.assert_array_equal(a.ref_upper, b.ref_upper)
-    assert a.stats()["builder"] == b.stats()["builder"]
+    measured = {"page_faults", "workspace_bytes"}  # this process's memory, not the tree's
+    sa, sb = ({k: v for k, v in x.stats()["builder"].items() if k not in measured} for x in (a, b))
+    assert sa == sb and len(sa) > 5
     assert a.check() == []
     _hits_exact(a, v, f, n_rays=100)
 

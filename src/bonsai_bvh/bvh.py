@@ -562,7 +562,10 @@ class BVH:
         Keys: ``method``, ``triangles``, ``references``, ``references_per_triangle``, ``nodes``,
         ``leaves``, ``depth``, ``mean_leaf_size``, ``max_leaf_size``, ``sah`` (with the build's
         cost constants), ``bytes`` (tree structure), ``build_seconds``, ``phases`` (seconds by
-        phase), ``options``, and the builder's own statistics under ``builder``.
+        phase), ``options``, and the builder's own statistics under ``builder``: counts that depend
+        only on the mesh and the options, plus two measurements of the building process,
+        ``page_faults`` (minor faults during the build, where ``resource`` exists) and, for a
+        :class:`~bonsai_bvh.Builder`, ``workspace_bytes``.
         """
         leaf = self.nodes.count > 0
         sizes = self.nodes.count[leaf]
