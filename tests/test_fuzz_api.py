@@ -31,3 +31,18 @@ def test_denormal_coordinates_do_not_chain():
         bvh = bonsai_bvh.build(v, f, method=method)
         assert bvh.depth <= 2 * np.log2(len(f)) + 2, (method, bvh.depth)
         assert bvh.check() == []
+
+
+def test_underflowing_areas_do_not_chain():
+    """Found by the api fuzzer's long run (seed 8, cases 17121 and 22233): at coordinates near 1e-30
+    the boxes' half areas underflow float32 to 0, every bin boundary costs 0, and the first one won,
+    peeling a few references off per level (binned_pre: depth 38 for 112 references; binned and
+    sbvh 24 for 100). Equal costs now go to the most balanced boundary, in the scalar and the
+    vector bin sweeps alike."""
+    rng = np.random.default_rng(0)
+    v = (rng.random((300, 3)) * 1e-30).astype(np.float32)
+    f = rng.integers(0, 300, (100, 3)).astype(np.int32)
+    for method in bonsai_bvh.methods():
+        bvh = bonsai_bvh.build(v, f, method=method)
+        assert bvh.depth <= 2 * np.log2(bvh.n_references) + 2, (method, bvh.depth)
+        assert bvh.check() == []

@@ -147,6 +147,7 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
     best = INF32
     best_axis = -1
     best_bin = -1
+    best_off = n + 1
     for a in range(3):
         if scales[a] == 0:
             continue
@@ -163,10 +164,16 @@ def sweep_bins(n, nb, scales, bins, bins_n, rarea, child):
             uz = max(uz, bb[5])
             nl += bins_n[a, j]
             cost = half_area32(lx, ly, lz, ux, uy, uz) * np.float32(nl) + rarea[a, j + 1]
-            if 0 < nl < n and cost < best:
-                best = cost
-                best_axis = a
-                best_bin = j + 1
+            # equal costs go to the most balanced split: when the areas underflow float32 (a mesh
+            # of size 1e-30) every cost is 0, and the first boundary peels a few references off
+            # per level (the api fuzzer: binned_pre depth 38 for 112 references)
+            if 0 < nl < n and cost <= best:
+                off = abs(2 * nl - n)
+                if cost < best or off < best_off:
+                    best = cost
+                    best_axis = a
+                    best_bin = j + 1
+                    best_off = off
     if best_axis >= 0:
         for sd in range(2):
             for c in range(3):

@@ -190,6 +190,7 @@ def sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child):
     best = INF32
     best_axis = -1
     best_bin = -1
+    best_off = n + 1
     for a in range(3):
         if scales[a] == 0:
             continue
@@ -199,10 +200,13 @@ def sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child):
             acc = vmax(load8f(bins, (a * stride + j) * ROW), acc)
             nl += bins_n[a, j]
             cost = row_half_area(acc) * np.float32(nl) + rarea[a, j + 1]
-            if 0 < nl < n and cost < best:
-                best = cost
-                best_axis = a
-                best_bin = j + 1
+            if 0 < nl < n and cost <= best:  # equal costs: the most balanced split (binned.sweep_bins)
+                off = abs(2 * nl - n)
+                if cost < best or off < best_off:
+                    best = cost
+                    best_axis = a
+                    best_bin = j + 1
+                    best_off = off
     if best_axis >= 0:
         left = splat8f(-INF32)
         right = splat8f(-INF32)
