@@ -13,7 +13,8 @@ from conftest import grid_mesh, mixed_mesh, rays_at, scene_path, triangle_soup
 from reference import brute_force_closest
 
 import bonsai_bvh
-from bonsai_bvh.traversal.packet import coherent
+from bonsai_bvh.kernels.simd import splat8f, vget
+from bonsai_bvh.traversal.packet import _corner_max, _corner_min, coherent
 
 METHODS = bonsai_bvh.methods()
 DATA = Path(__file__).resolve().parent / "data"
@@ -153,3 +154,29 @@ def test_packets_give_the_single_ray_hits(method):
             assert (a.face >= 0).mean() > 0.2
     ref = brute_force_closest(v, f, o, d)
     np.testing.assert_array_equal(bvh.intersect(o, d, packets=True, width=8).face, ref[1])
+
+
+@njit(cache=False)
+def _packet_bounds(x0, x1, i0, i1):
+    lo = _corner_min(splat8f(x0), splat8f(x1), splat8f(i0), splat8f(i1))
+    hi = _corner_max(splat8f(x0), splat8f(x1), splat8f(i0), splat8f(i1))
+    return vget(lo, 0), vget(hi, 0)
+
+
+def test_packet_interval_bounds_enclose_every_ray():
+    """The packet's entry and exit of a slab (``packet._corner_min`` / ``_corner_max``) bound the
+    product ``(plane - origin) * inverse direction`` of every ray whose origin lies in the packet's
+    origin interval and whose inverse direction in its interval (one sign): the packet enters a
+    child whenever one of its rays does. Planes in front of, behind and between the origins."""
+    rng = np.random.default_rng(5)
+    for _ in range(400):
+        o = np.sort(rng.standard_normal(2).astype(np.float32) * 3)
+        inv = np.sort(rng.uniform(0.2, 5.0, 2).astype(np.float32)) * np.float32(rng.choice([-1, 1]))
+        inv = np.sort(inv)
+        plane = np.float32(rng.standard_normal() * 4)
+        x0, x1 = np.float32(plane - o[1]), np.float32(plane - o[0])
+        lo, hi = _packet_bounds(x0, x1, inv[0], inv[1])
+        os_ = np.concatenate([o, rng.uniform(o[0], o[1], 6).astype(np.float32)])
+        is_ = np.concatenate([inv, rng.uniform(inv[0], inv[1], 6).astype(np.float32)])
+        t = (plane - os_[:, None]).astype(np.float32) * is_[None, :]
+        assert lo <= t.min() and hi >= t.max(), (x0, x1, inv, lo, hi, t.min(), t.max())
