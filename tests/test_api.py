@@ -68,8 +68,16 @@ def dataclass_error():
     return dataclasses.FrozenInstanceError
 
 
+def _one_past_the_end(row):
+    """``F`` with one index of ``row`` equal to ``len(V)``: the first index past the end."""
+    f = F.copy()
+    f[row, 1] = len(V)
+    return f
+
+
 @pytest.mark.parametrize("vertices, faces, exc, text", [
     (np.zeros((4, 2)), F[:1], ValueError, r"vertices must have shape \(V, 3\), got \(4, 2\)"),
+    (V, _one_past_the_end(3), ValueError, "faces index out of range: row 3"),
     (np.zeros((0, 3)), np.zeros((0, 3), int), ValueError, "vertices is empty"),
     (V, np.zeros((0, 3), int), ValueError, "faces is empty"),
     (V, F.reshape(-1), ValueError, r"faces must have shape \(F, 3\)"),
