@@ -92,7 +92,11 @@ class BuildOptions:
         bonsai 117 -> 100 ms (the smallest nodes skip their split search), the SIMD tracer ran 1 to
         8 % faster on primary, diffuse and AO rays at widths 4 and 8, half as many leaf blocks; the
         per-triangle SAH, which counts a leaf of four as four tests, rises 3 to 5 % (binned 75.9 ->
-        78.5, bonsais 59.8 -> 63.0)."""
+        78.5, bonsais 59.8 -> 63.0). Measured again on all 14 scenes of ``../shared/scenes``
+        (``benchmarks/bench_min_leaf.py``, bonsai, SIMD 8-wide, 2 threads) against 1: builds 1.15x
+        faster and rays/s x1.04 / x1.08 / x1.09 (primary / diffuse / AO), faster on 13 scenes;
+        Staircase, whose large steps make leaves of four large triangles, traces 6 to 15 % faster
+        with 1."""
         return min(4, self.max_leaf_size) if self.min_leaf_size is None else self.min_leaf_size
 
     def cost_args(self) -> tuple:
