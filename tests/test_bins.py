@@ -50,8 +50,7 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     want = binned.sweep_bins(e - b, nb, sc[5], sc[0], sc[1], sc[2], sc[3])
     assert got == want
     axis, split_bin, _ = want
-    if axis < 0:
-        return
+    assert axis >= 0, "every case bins hundreds of spread references: a split exists"
     np.testing.assert_array_equal(-vs[3][:, :3], sc[3][:, :3])
     np.testing.assert_array_equal(vs[3][:, 4:7], sc[3][:, 3:6])
     lo2, hi2, f2 = lower.copy(), upper.copy(), face.copy()

@@ -35,7 +35,7 @@ def test_builder_builds_the_same_trees_and_keeps_them_apart(method):
     assert builder.workspace.reused > 0
     st = kept[-1][0].stats()["builder"]
     assert st["workspace_bytes"] == builder.workspace.nbytes > 0
-    assert st.get("page_faults", 0) >= 0
+    assert isinstance(st["page_faults"], int) and st["page_faults"] >= 0
 
 
 def test_builder_checks_its_options_once():
@@ -50,6 +50,14 @@ def test_builder_checks_its_options_once():
 
 
 def test_build_reports_page_faults():
+    """The count is the process's minor faults over the build (``ru_minflt``); touching a fresh
+    64 MiB array (mmap'd: every page faults once, 4 KiB or, with transparent huge pages, 2 MiB:
+    at least 32) must move the counter the build reads."""
+    from bonsai_bvh.api import _page_faults
+
     v, f = triangle_soup(2000, seed=5)
     st = bonsai_bvh.build(v, f).stats()["builder"]
-    assert "page_faults" in st and st["page_faults"] >= 0
+    assert isinstance(st["page_faults"], int) and st["page_faults"] >= 0
+    before = _page_faults()
+    a = np.ones(2**24, np.float32)
+    assert _page_faults() - before >= 16 and a[-1] == 1

@@ -142,9 +142,11 @@ def test_packets_give_the_single_ray_hits(method):
     rng = np.random.default_rng(0)
     for cam in cams:
         o, d = cam.rays()
+        for b in range(0, len(d), 96):  # zero components in every third run of 32: those go ray by ray
+            d[b:b + 32:7, 0] = 0
         packets = [_coherent(d, b, min(len(d), b + 32)) for b in range(0, len(d), 32)]
-        assert sum(packets) > len(packets) // 4, "the test should trace some packets"
-        d[::7, 0] = 0  # some zero components: those packets go ray by ray
+        # checked after the zeroing (before it, every run held a zero and no packet was traced)
+        assert len(packets) // 4 < sum(packets) < len(packets), "the test should trace packets and single rays"
         t_max = np.where(rng.random(len(o)) < 0.2, np.float32(30.0), np.float32(np.inf)).astype(np.float32)
         for kw in ({}, {"t_max": t_max}, {"t_min": np.float32(20.0)}):
             a = bvh.intersect(o, d, width=8, packets=False, **kw)
