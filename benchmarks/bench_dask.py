@@ -51,6 +51,7 @@ import numpy as np
 
 import bonsai_bvh
 from bonsai_bvh import dask as bd
+from bonsai_bvh.scenes import icosphere
 
 SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
 
@@ -209,26 +210,9 @@ def bench_rays(a) -> dict:
 
 # ============================================================================ meshes
 def _blob(n_sub: int, seed: int):
-    """A closed, bumpy sphere of ``20 * 4**n_sub`` triangles (a subdivided icosahedron)."""
-    t = (1 + 5 ** 0.5) / 2
-    v = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]
-    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
-         [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
-         [8, 6, 7], [9, 8, 1]]
-    v = np.array(v, np.float64)
-    f = np.array(f, np.int64)
-    for _ in range(n_sub):
-        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
-        inv = inv.ravel()
-        mid = len(v) + inv.reshape(3, -1).T
-        v = np.concatenate([v, (v[uniq[:, 0]] + v[uniq[:, 1]]) / 2])
-        a, b, c = f[:, 0], f[:, 1], f[:, 2]
-        ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
-        f = np.concatenate([np.stack([a, ab, ca], 1), np.stack([b, bc, ab], 1), np.stack([c, ca, bc], 1),
-                            np.stack([ab, bc, ca], 1)])
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    """A closed, bumpy sphere of ``20 * 4**n_sub`` triangles (``scenes.icosphere``, pushed in and out)."""
+    v, f = icosphere(n_sub)
+    v = v.astype(np.float64)
     rng = np.random.default_rng(seed)
     k = rng.normal(size=(6, 3))
     bump = 1 + 0.15 * np.sin(v @ k.T).sum(1) / 3

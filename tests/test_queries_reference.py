@@ -17,39 +17,11 @@ import numba
 import numpy as np
 
 from bonsai_bvh.queries._common import half_open
+from bonsai_bvh.scenes import icosphere  # noqa: F401 - the tests' sphere, imported from here by others
 from bonsai_bvh.traversal.triangle import ray_setup, watertight
 
 
 # ------------------------------------------------------------------------------------------- meshes
-def icosphere(level: int = 2, radius: float = 1.0, center=(0.0, 0.0, 0.0)):
-    """A closed, outward-wound sphere of ``20 * 4**level`` triangles."""
-    t = (1 + 5 ** 0.5) / 2
-    v = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]
-    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
-         [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
-         [8, 6, 7], [9, 8, 1]]
-    v = [np.array(p, float) / np.linalg.norm(p) for p in v]
-    for _ in range(level):
-        mid = {}
-        nf = []
-
-        def m(a, b):
-            key = (min(a, b), max(a, b))
-            if key not in mid:
-                p = v[a] + v[b]
-                v.append(p / np.linalg.norm(p))
-                mid[key] = len(v) - 1
-            return mid[key]
-
-        for a, b, c in f:
-            ab, bc, ca = m(a, b), m(b, c), m(c, a)
-            nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        f = nf
-    verts = np.array(v) * radius + np.asarray(center, float)
-    return verts.astype(np.float32), np.array(f, np.int32)
-
-
 def box_mesh(n: int = 4, lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0)):
     """A closed, outward-wound axis-aligned box, each side an ``n x n`` grid of quads (2 triangles each)."""
     lo = np.asarray(lo, float)

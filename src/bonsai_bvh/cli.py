@@ -34,11 +34,16 @@ def _load(mesh_arg: str, args=None):
 
     if mesh_arg == "demo":
         return scenes.demo()
-    limits = {}
-    for name in ("max_bytes", "max_triangles", "max_instances"):
-        if getattr(args, name, None) is not None:
-            limits[name] = getattr(args, name)
-    return load_mesh(mesh_arg, allow_outside=bool(getattr(args, "allow_outside", False)), **limits)
+    return load_mesh(mesh_arg, **_load_limits(args))
+
+
+def _load_limits(args) -> dict:
+    """``load_mesh``'s keywords from the command line's limit options (those given)."""
+    limits = {name: getattr(args, name) for name in ("max_bytes", "max_triangles", "max_instances")
+              if getattr(args, name, None) is not None}
+    if getattr(args, "allow_outside", False):
+        limits["allow_outside"] = True
+    return limits
 
 
 def _positive_int(text: str) -> int:
@@ -363,10 +368,7 @@ def cmd_map(args) -> int:
     paths = _mesh_files(args.meshes)
     query = bdask.SampleQuery(args.query, args.points, padding=args.padding)
     opts = _options(args.option)
-    load = {name: getattr(args, name) for name in ("max_bytes", "max_triangles", "max_instances")
-            if getattr(args, name) is not None}
-    if args.allow_outside:
-        load["allow_outside"] = True
+    load = _load_limits(args)
     cluster = None
     if args.scheduler:
         client = distributed.Client(args.scheduler, timeout="30s")
@@ -403,13 +405,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"bonsai-bvh {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    def mesh_args(sp, method=True):
-        sp.add_argument("mesh", help="mesh file, or 'demo' for the built-in scene")
-        if method:
-            sp.add_argument("--method", "-m", default="binned", help="builder (see 'bonsai-bvh methods')")
-            sp.add_argument("--option", "-O", action="append", metavar="NAME=VALUE", help="builder option")
-            sp.add_argument("--threads", "-t", type=_positive_int, default=None, help="threads (default: all cores)")
-        limits = sp.add_argument_group("limits of the mesh file (load_mesh's keywords)")
+    def limit_args(sp, title):
+        limits = sp.add_argument_group(title)
         limits.add_argument("--max-bytes", type=_byte_count, default=None,
                             help="most bytes read after decompression, over every file referred to (default 512M)")
         limits.add_argument("--max-triangles", type=_positive_int, default=None,
@@ -418,6 +415,14 @@ def make_parser() -> argparse.ArgumentParser:
                             help="most mesh placements: glTF nodes, instance entries (default 1000000)")
         limits.add_argument("--allow-outside", action="store_true",
                             help="read files a glTF or instance file refers to outside its folder")
+
+    def mesh_args(sp, method=True):
+        sp.add_argument("mesh", help="mesh file, or 'demo' for the built-in scene")
+        if method:
+            sp.add_argument("--method", "-m", default="binned", help="builder (see 'bonsai-bvh methods')")
+            sp.add_argument("--option", "-O", action="append", metavar="NAME=VALUE", help="builder option")
+            sp.add_argument("--threads", "-t", type=_positive_int, default=None, help="threads (default: all cores)")
+        limit_args(sp, "limits of the mesh file (load_mesh's keywords)")
 
     sp = sub.add_parser("demo", help="the main job: build the built-in scene with every method, compare, render")
     sp.add_argument("--methods", help="comma-separated methods (default: all)")
@@ -510,15 +515,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--format", choices=("npz", "zarr"), default="npz", help="output format (zarr needs zarr)")
     sp.add_argument("--overwrite", action="store_true", help="recompute every mesh, even those already written")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    limits = sp.add_argument_group("limits of the mesh files (load_mesh's keywords)")
-    limits.add_argument("--max-bytes", type=_byte_count, default=None,
-                        help="most bytes read after decompression, over every file referred to (default 512M)")
-    limits.add_argument("--max-triangles", type=_positive_int, default=None,
-                        help="most triangles, counted before they are built (default 33554432)")
-    limits.add_argument("--max-instances", type=_positive_int, default=None,
-                        help="most mesh placements: glTF nodes, instance entries (default 1000000)")
-    limits.add_argument("--allow-outside", action="store_true",
-                        help="read files a glTF or instance file refers to outside its folder")
+    limit_args(sp, "limits of the mesh files (load_mesh's keywords)")
     sp.set_defaults(func=cmd_map)
 
     sp = sub.add_parser("methods", help="list the builders and their options")

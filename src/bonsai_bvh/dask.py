@@ -324,7 +324,7 @@ def _as_dask_rows(x, name: str, chunk_size, allow_single: bool):
             return arr
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (n, 3){' or (3,)' if allow_single else ' or (3,)'}, got {arr.shape}")
+        raise ValueError(f"{name} must have shape (n, 3) or (3,), got {arr.shape}")
     return da.from_array(arr, chunks=(chunk_size or DEFAULT_CHUNK, 3), name=False)
 
 

@@ -1,6 +1,6 @@
 """Built-in procedural scenes, so that building and tracing a BVH needs no mesh files.
 
-:func:`demo` returns a deterministic city-and-park scene that mixes the triangle shapes for
+:func:`icosphere` is a closed sphere (tests, the query benchmarks, generated datasets); :func:`demo` returns a deterministic city-and-park scene that mixes the triangle shapes for
 which BVH quality depends on *splitting* triangles: two huge ground triangles, big box faces,
 a dense object of tiny triangles, long thin diagonal wires, and large slanted triangles.
 """
@@ -13,7 +13,7 @@ import numpy as np
 
 from .mesh import Mesh
 
-__all__ = ["demo"]
+__all__ = ["demo", "icosphere"]
 
 _SEED = 20240611
 _GROUND_HALF = 150.0  # the ground square is [-150, 150] m in x and z; y is up
@@ -180,6 +180,40 @@ def _power_line(parts: _Parts, start, end, n_poles: int, heights, sag: float, se
     pts = a[..., None, :] + (b - a)[..., None, :] * t[:, None]
     pts[..., 1] -= 4 * sag * t * (1 - t)
     parts.add("wires", *_prisms(pts[..., :-1, :].reshape(-1, 3), pts[..., 1:, :].reshape(-1, 3), 0.025))
+
+
+_ICOSAHEDRON_T = (1 + 5 ** 0.5) / 2
+_ICOSAHEDRON_V = [[-1, _ICOSAHEDRON_T, 0], [1, _ICOSAHEDRON_T, 0], [-1, -_ICOSAHEDRON_T, 0], [1, -_ICOSAHEDRON_T, 0],
+                  [0, -1, _ICOSAHEDRON_T], [0, 1, _ICOSAHEDRON_T], [0, -1, -_ICOSAHEDRON_T], [0, 1, -_ICOSAHEDRON_T],
+                  [_ICOSAHEDRON_T, 0, -1], [_ICOSAHEDRON_T, 0, 1], [-_ICOSAHEDRON_T, 0, -1], [-_ICOSAHEDRON_T, 0, 1]]
+_ICOSAHEDRON_F = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+                  [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
+                  [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+
+
+def icosphere(level: int = 2, radius: float = 1.0, center=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """A closed, outward-wound, welded sphere of ``20 * 4**level`` triangles: an icosahedron whose
+    faces are split in four ``level`` times, each new vertex pushed onto the sphere.
+
+    Returns ``(vertices, faces)``: ``(V, 3)`` float32 and ``(20 * 4**level, 3)`` int32. Every vertex
+    lies on the sphere of ``radius`` about ``center`` (to float32 rounding), the faces inside it.
+    """
+    v = np.array(_ICOSAHEDRON_V, np.float64)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    f = np.array(_ICOSAHEDRON_F, np.int64)
+    for _ in range(level):
+        # one new vertex per edge, shared by the edge's two faces
+        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+        mid = len(v) + inv.ravel().reshape(3, -1).T  # per face: the vertices of ab, bc, ca
+        p = v[uniq[:, 0]] + v[uniq[:, 1]]
+        v = np.concatenate([v, p / np.linalg.norm(p, axis=1, keepdims=True)])
+        a, b, c = f[:, 0], f[:, 1], f[:, 2]
+        ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
+        f = np.concatenate([np.stack([a, ab, ca], 1), np.stack([b, bc, ab], 1), np.stack([c, ca, bc], 1),
+                            np.stack([ab, bc, ca], 1)])
+    verts = v * float(radius) + np.asarray(center, np.float64)
+    return verts.astype(np.float32), f.astype(np.int32)
 
 
 def demo(detail: float = 1.0) -> Mesh:

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..scenes import icosphere
+
 
 def _median(fn, repeats):
     ts = []
@@ -79,32 +81,6 @@ def _o3d_scene(o3d, v, f, threads):
 
 
 # ------------------------------------------------------------------------------------ generated meshes
-def icosphere(level=3, center=(0.0, 0.0, 0.0)):
-    t = (1 + 5 ** 0.5) / 2
-    v = [np.array(p, float) / np.linalg.norm(p) for p in
-         [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-          [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]]
-    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
-         [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
-         [8, 6, 7], [9, 8, 1]]
-    for _ in range(level):
-        mid, nf = {}, []
-
-        def m(a, b):
-            key = (min(a, b), max(a, b))
-            if key not in mid:
-                p = v[a] + v[b]
-                v.append(p / np.linalg.norm(p))
-                mid[key] = len(v) - 1
-            return mid[key]
-
-        for a, b, c in f:
-            ab, bc, ca = m(a, b), m(b, c), m(c, a)
-            nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        f = nf
-    return (np.array(v) + center).astype(np.float32), np.array(f, np.int32)
-
-
 def lattice_box(n=4):
     """The box [0, n]^3 with unit-square sides (2 triangles each), outward, welded."""
     verts, index, faces = [], {}, []

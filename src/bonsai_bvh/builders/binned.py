@@ -41,7 +41,7 @@ from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from ..kernels.bins import (accumulate_row_bins, clear_row_bins, pack_rows, partition_row_bins, rows_box,
+from ..kernels.bins import (accumulate_row_bins, bin_index, clear_row_bins, pack_rows, partition_row_bins, rows_box,
                             rows_centroid_bounds, sweep_row_bins, unpack_rows)
 from ..kernels.rows import add_centroid, grow_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
@@ -62,17 +62,6 @@ def new_scratch(n_bins):
 def bins_for(n, n_bins):
     """Bins used for a node of ``n`` references."""
     return min(n_bins, max(4, n // 2))
-
-
-@kernel
-def bin_of(c, cmin, scale, nb):
-    """Bin of centroid coordinate ``c``: ``floor((c - cmin) * scale)`` clamped to ``[0, nb)``."""
-    x = int((c - cmin) * scale)
-    if x < 0:
-        return 0
-    if x >= nb:
-        return nb - 1
-    return x
 
 
 @kernel
@@ -116,7 +105,7 @@ def accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
                 s, c, m = s2, lz + uz, m2
             if s == 0:
                 continue
-            j = bin_of(c, m, s, nb)
+            j = bin_index(c, m, s, nb)
             bins_n[a, j] += 1
             grow_box(bins[a, j], lx, ly, lz, ux, uy, uz)
 
@@ -198,10 +187,10 @@ def partition_rows(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, c
     i = b
     j = e - 1
     while True:
-        while i <= j and bin_of(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin:
+        while i <= j and bin_index(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin:
             add_centroid(left, lower, upper, i)
             i += 1
-        while i <= j and bin_of(lower[j, axis] + upper[j, axis], cmin, scale, nb) >= split_bin:
+        while i <= j and bin_index(lower[j, axis] + upper[j, axis], cmin, scale, nb) >= split_bin:
             add_centroid(right, lower, upper, j)
             j -= 1
         if i >= j:

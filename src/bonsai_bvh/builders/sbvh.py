@@ -87,7 +87,8 @@ from ..layouts.binary import new_pool
 from ..options import SBVHOptions
 from ..registry import register_builder
 from . import topdown
-from .binned import accumulate_bins, bin_of, bin_scales, bins_for, clear_bins, new_scratch, sweep_bins
+from ..kernels.bins import bin_index
+from .binned import accumulate_bins, bin_scales, bins_for, clear_bins, new_scratch, sweep_bins
 from .common import BuildResult, PhaseTimer, References
 from .topdown import START, child_pair
 
@@ -383,11 +384,11 @@ def partition_bins(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, c
     i = b
     j = e - 1
     while True:
-        while i <= j and (bin_of(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin) != flip:
+        while i <= j and (bin_index(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin) != flip:
             add_centroid(first, lower, upper, i)
             a_first += half_area32(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
             i += 1
-        while i <= j and (bin_of(lower[j, axis] + upper[j, axis], cmin, scale, nb) < split_bin) == flip:
+        while i <= j and (bin_index(lower[j, axis] + upper[j, axis], cmin, scale, nb) < split_bin) == flip:
             add_centroid(second, lower, upper, j)
             a_second += half_area32(lower[j, 0], lower[j, 1], lower[j, 2], upper[j, 0], upper[j, 1], upper[j, 2])
             j -= 1

@@ -141,7 +141,10 @@ def bin_index4(c, cmin4, scale4, top4):
 
 @kernel
 def bin_index(c, cmin, scale, nb):
-    """The scalar form of :func:`bin_index4` (the partition's test of one row)."""
+    """Bin of centroid coordinate ``c``: ``floor((c - cmin) * scale)`` clamped to ``[0, nb)``, the
+    clamp in float before the conversion (converting NaN or a float beyond int range is undefined):
+    the scalar form of :func:`bin_index4`, used by every scalar binning and partition (``binned``'s
+    reference kernels, ``sbvh``'s object bins)."""
     x = (c - cmin) * scale
     x = x if x > F0 else F0
     top = np.float32(nb - 1)

@@ -30,7 +30,7 @@ from numba import prange
 from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.simd import (ctz, le_mask, load8f, select_gt, splat8f, store8f, vmax, vmin, vmul, vsub)
 from .triangle import F0, pick, ray_setup
-from .vector import (DOWN, F32_INF, UP, _setup_rows, closest_one, leaf_closest, order_children)
+from .vector import (DOWN, F32_INF, UP, _setup_rows, closest_one, leaf_closest, order_children, ray_scratch)
 from .wide import MARGIN, widen
 
 PACKET = 32
@@ -277,18 +277,8 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     for p in prange(n_packets):
         b = p * PACKET
         e = min(n, b + PACKET)
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
         st_slot = np.empty(n_stack, np.int32)
-        st_t = np.empty(n_stack, np.float32)
-        dist = np.empty(8, np.float32)
-        hd = np.empty(8, np.float32)
-        hc = np.empty(8, np.int32)
-        hn = np.empty(8, np.int32)
-        hs = np.empty(8, np.int32)
-        o_near = np.empty(3, np.int64)
-        o_far = np.empty(3, np.int64)
-        rk = np.empty(9, np.int64)
         if width == 8 and coherent(dirs, b, e):
             rays = np.empty(8 * 64, np.float32)
             pb = np.empty(12, np.float32)

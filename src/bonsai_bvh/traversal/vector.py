@@ -374,6 +374,17 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
     return False, visits, tests
 
 
+@inline
+def ray_scratch(n_stack):
+    """The per-worker scratch of ``closest_one`` / ``any_one`` (``any_one`` leaves ``st_t`` unused):
+    the traversal stack of ``n_stack`` entries (node, count, entry distance), a node's 8 entry
+    distances, the sorted hit children (distance, child, count, slot), the near / far row offsets
+    and the triangle rows ``rk``."""
+    return (np.empty(n_stack, np.int32), np.empty(n_stack, np.int32), np.empty(n_stack, np.float32),
+            np.empty(8, np.float32), np.empty(8, np.float32), np.empty(8, np.int32), np.empty(8, np.int32),
+            np.empty(8, np.int32), np.empty(3, np.int64), np.empty(3, np.int64), np.empty(9, np.int64))
+
+
 @parallel_kernel
 def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
                   out_stats):
@@ -383,17 +394,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     n_blocks = (n + block - 1) // block
     keep = out_stats.shape[0] > 0
     for bi in prange(n_blocks):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        st_t = np.empty(n_stack, np.float32)
-        dist = np.empty(8, np.float32)
-        hd = np.empty(8, np.float32)
-        hc = np.empty(8, np.int32)
-        hn = np.empty(8, np.int32)
-        hs = np.empty(8, np.int32)
-        o_near = np.empty(3, np.int64)
-        o_far = np.empty(3, np.int64)
-        rk = np.empty(9, np.int64)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
                                                dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
@@ -414,16 +415,7 @@ def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out
     n_blocks = (n + block - 1) // block
     keep = out_stats.shape[0] > 0
     for bi in prange(n_blocks):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        dist = np.empty(8, np.float32)
-        hd = np.empty(8, np.float32)
-        hc = np.empty(8, np.int32)
-        hn = np.empty(8, np.int32)
-        hs = np.empty(8, np.int32)
-        o_near = np.empty(3, np.int64)
-        o_far = np.empty(3, np.int64)
-        rk = np.empty(9, np.int64)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
                                   dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, o_near, o_far,
