@@ -269,32 +269,35 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
 @parallel_kernel
 def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
                   out_stats):
-    """Closest hits of every ray: ``prange`` over packets of ``PACKET`` consecutive rays, each
-    traced as a packet when :func:`coherent`, else ray by ray (``vector.closest_one``). The
-    signature is ``vector.closest_batch``'s (``block`` and ``out_stats`` unused: no work counts)."""
+    """Closest hits of every ray: ``prange`` over blocks of ``block`` rays (the scratch allocated
+    once per block), each block's packets of ``PACKET`` consecutive rays traced as a packet when
+    :func:`coherent`, else ray by ray (``vector.closest_one``). The signature is
+    ``vector.closest_batch``'s (``out_stats`` unused: no work counts)."""
     n = org.shape[0]
     n_packets = (n + PACKET - 1) // PACKET
-    for p in prange(n_packets):
-        b = p * PACKET
-        e = min(n, b + PACKET)
+    per = max(1, block // PACKET)  # packets per block
+    for g in prange((n_packets + per - 1) // per):
         st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
         st_slot = np.empty(n_stack, np.int32)
-        if width == 8 and coherent(dirs, b, e):
-            rays = np.empty(8 * 64, np.float32)
-            pb = np.empty(12, np.float32)
-            best = np.empty(64, np.float32)
-            rset = np.empty((64, 6), np.float32)
-            rkk = np.empty((64, 3), np.int64)
-            act = np.empty(8, np.int64)
-            closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face, out_u, out_v,
-                           st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best,
-                           rset, rkk, act)
-            continue
-        for i in range(b, e):
-            t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
-                                               dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
-                                               hd, hc, hn, hs, o_near, o_far, rk)
-            out_t[i] = t
-            out_face[i] = f
-            out_u[i] = u
-            out_v[i] = v
+        rays = np.empty(8 * 64, np.float32)
+        pb = np.empty(12, np.float32)
+        best = np.empty(64, np.float32)
+        rset = np.empty((64, 6), np.float32)
+        rkk = np.empty((64, 3), np.int64)
+        act = np.empty(8, np.int64)
+        for p in range(g * per, min(n_packets, (g + 1) * per)):
+            b = p * PACKET
+            e = min(n, b + PACKET)
+            if width == 8 and coherent(dirs, b, e):
+                closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face, out_u, out_v,
+                               st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb,
+                               best, rset, rkk, act)
+                continue
+            for i in range(b, e):
+                t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
+                                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
+                                                   st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk)
+                out_t[i] = t
+                out_face[i] = f
+                out_u[i] = u
+                out_v[i] = v
