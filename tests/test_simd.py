@@ -183,7 +183,8 @@ def test_the_node_test_compiles_to_packed_vector_instructions():
 
     @njit(cache=False)
     def probe(nodes, near, far, o, dist):
-        return node_test8(nodes, 0, near, far, o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], dist)
+        return node_test8(nodes, 0, near[0], near[1], near[2], far[0], far[1], far[2], o[0], o[1], o[2], o[3], o[4], o[5],
+                         o[6], o[7], dist)
 
     nodes = np.random.default_rng(0).random(64).astype(np.float32)
     near = np.array([0, 8, 16], np.int64)

@@ -158,6 +158,46 @@ def test_packets_give_the_single_ray_hits(method):
     np.testing.assert_array_equal(bvh.intersect(o, d, packets=True, width=8).face, ref[1])
 
 
+def test_packets_that_do_not_pay_go_ray_by_ray():
+    """A fine sphere seen whole from afar: each ray of a run of 32 takes its own path, so packets
+    there enter boxes few of their rays need (``active < MIN_SHARED * entries``) and the packets
+    after them are traced ray by ray; packets through empty space stay packets. The hits are the
+    single-ray ones either way."""
+    from bonsai_bvh.rays import Camera
+    from bonsai_bvh.scenes import icosphere
+    from bonsai_bvh.traversal import packet
+    from bonsai_bvh.traversal.vector import ray_scratch
+    from bonsai_bvh.traversal.wide import stack_size
+
+    v, f = icosphere(5)  # 20480 faces
+    bvh = bonsai_bvh.build(v, f, method="bonsais")
+    o, d = Camera(eye=(0.05, 0.3, -12), target=(0, 0, 0), width=128, height=96, fov=12).rays()
+    a = bvh.intersect(o, d, width=8)
+    b = bvh.intersect(o, d, width=8, packets=True)
+    for x, y in zip((a.t, a.face, a.u, a.v), (b.t, b.face, b.u, b.v)):
+        np.testing.assert_array_equal(y, x)
+    np.testing.assert_array_equal(b.face, brute_force_closest(v, f, o, d)[1])
+    # which packets pay: (entries, active) of every coherent run of 32, traced as a packet
+    data = bvh._packed(8)
+    n_stack = stack_size(data.depth, 8)
+    out = (np.empty(len(o), np.float32), np.empty(len(o), np.int32), np.empty(len(o), np.float32),
+           np.empty(len(o), np.float32))
+    sc = ray_scratch.py_func(n_stack)
+    extra = (np.empty(8 * 64, np.float32), np.empty(12, np.float32), np.empty(64, np.float32),
+             np.empty((64, 6), np.float32), np.empty((64, 3), np.int64), np.empty(8, np.int64))
+    t0, t1 = np.zeros(len(o), np.float32), np.full(len(o), np.inf, np.float32)
+    pays = []
+    for s in range(0, len(o), 32):
+        if not _coherent(d, s, s + 32):  # the column where a direction component changes sign
+            continue
+        entries, active = packet.closest_packet(data.nodes, data.blocks, 8, o, d, t0, t1, s, s + 32, *out, *sc[:2],
+                                                np.empty(n_stack, np.int32), *sc[2:], *extra)
+        pays.append(active >= packet.MIN_SHARED * entries)
+        for x, y in zip((a.t, a.face, a.u, a.v), out):
+            np.testing.assert_array_equal(y[s:s + 32], x[s:s + 32])
+    assert 0 < sum(pays) < len(pays), "the test should see packets that pay and packets that do not"
+
+
 @njit(cache=False)
 def _packet_bounds(x0, x1, i0, i1):
     lo = _corner_min(splat8f(x0), splat8f(x1), splat8f(i0), splat8f(i1))

@@ -3,8 +3,9 @@
 Every public function funnels its array arguments through these helpers, so that a kernel only
 ever sees C-contiguous float32 / int32 arrays of the right shape (one Numba specialisation per
 kernel) and bad input raises a ``TypeError`` or ``ValueError`` that names the parameter and what
-was received, before any compiled code runs (the style of scikit-image's ``check_nD`` and
-scipy's ``check_finite``).
+was received, before any kernel runs (the style of scikit-image's ``check_nD`` and
+scipy's ``check_finite``). The one compiled function called first is ``kernels/scan.py``'s, which
+only reads the rays to find the first bad row; the message is then made here.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import numbers
 
 import numpy as np
+
+from .kernels.scan import first_bad_rays
 
 MAX_COORDINATE = 1.8e18
 """Largest coordinate magnitude of vertices and ray origins (Embree documents the same bound).
@@ -154,14 +157,15 @@ def as_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(over="ignore", invalid="ignore"):
         o32 = np.ascontiguousarray(o, dtype=np.float32)
         d32 = np.ascontiguousarray(d, dtype=np.float32)
-    check_coordinates(o32, o, "origins")
-    if not np.isfinite(d32).all():
-        bad = int(np.flatnonzero(~np.isfinite(d32).all(axis=1))[0])
-        raise ValueError(f"directions must be finite, got {d[bad].tolist()} at row {bad}")
-    big = np.maximum(np.maximum(np.abs(d32[:, 0]), np.abs(d32[:, 1])), np.abs(d32[:, 2]))  # (column-wise: fast)
-    short = big < MIN_DIRECTION
-    if short.any():
-        bad = int(np.flatnonzero(short)[0])
+    bad_o, bad_d = first_bad_rays(o32, d32, MAX_COORDINATE, MIN_DIRECTION)  # one pass, reads only
+    if bad_o >= 0:
+        check_coordinates(o32, o, "origins")
+    if bad_d >= 0:
+        if not np.isfinite(d32).all():
+            bad = int(np.flatnonzero(~np.isfinite(d32).all(axis=1))[0])
+            raise ValueError(f"directions must be finite, got {d[bad].tolist()} at row {bad}")
+        big = np.maximum(np.maximum(np.abs(d32[:, 0]), np.abs(d32[:, 1])), np.abs(d32[:, 2]))
+        bad = int(np.flatnonzero(big < MIN_DIRECTION)[0])
         if big[bad] == 0:
             raise ValueError(f"directions must be non-zero, got [0, 0, 0] at row {bad}")
         raise ValueError(f"directions must have a component of magnitude >= {MIN_DIRECTION:.3g} (t is measured in "
@@ -178,7 +182,9 @@ def as_ray_bounds(value, n: int, name: str, default: float) -> np.ndarray:
         value = default
     arr = _as_real_array(value, name)
     if arr.ndim == 0:
-        arr = np.full(n, arr, dtype=np.float32)
+        if np.isnan(arr):
+            raise ValueError(f"{name} must not be NaN")
+        return np.full(n, arr, dtype=np.float32)
     elif arr.shape != (n,):
         raise ValueError(f"{name} must be a scalar or have shape ({n},), got {arr.shape}")
     arr = np.ascontiguousarray(arr, dtype=np.float32)

@@ -185,9 +185,11 @@ class BVH:
         packets : bool
             With the SIMD tracer at width 8, trace each run of 32 consecutive rays that are
             coherent (directions of one sign per axis, within about 7 degrees of each other: a
-            camera's rays in row order) as one packet (``traversal/packet.py``); the others ray by
-            ray. Same results either way. Off by default: measured at 0.5 to 1.3 times the
-            single-ray speed on primary rays of three interiors (``traversal/packet.py``).
+            camera's rays in row order) as one packet (``traversal/packet.py``); the others, and
+            the 8 runs after a packet whose boxes were entered by fewer than 8 of its rays on
+            average, ray by ray. Same results either way. Off by default: measured at 0.9 to 1.35
+            times the single-ray speed on primary rays (the most on interiors with large faces,
+            the least on a fine scanned model seen whole; ``traversal/packet.py``).
 
         Returns
         -------

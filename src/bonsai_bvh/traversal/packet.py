@@ -13,13 +13,16 @@ lane), and those that enter it run the single-ray leaf test (``vector.leaf_close
 keeps its own interval and best hit; the packet culls an entry only when it lies beyond every
 ray's best hit. The hits are therefore those of the single-ray tracer, bit for bit.
 
-An incoherent packet is traced ray by ray (``vector.closest_one``), so the choice is automatic and
-per packet once ``intersect(..., packets=True)`` asks for packets. They are off by default:
-measured against the single-ray SIMD tracer on the primary rays of Crytek Sponza, Conference and
-Living Room (bonsais, width 8, one thread, 256 x 256 rays from inside), packets of 16 / 32 / 64
-rays ran at 1.13 / 0.49 / 0.89, 1.07 / 0.95 / 0.98 and 0.95 / 0.99 / 1.02 times its speed: the
-frustum admits boxes few of its rays need, and culling waits for the slowest ray. What would make
-them pay (per-ray active masks at every node, tiles instead of rows) is left for later.
+An incoherent packet is traced ray by ray (``vector.closest_one``), and so are the ``RETRY``
+packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
+average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
+packets. Measured interleaved against embreex (bonsais, width 8, 2 threads, 512 x 512 primary
+rays of ``bench.suite.make_rays``), packets / single rays: Crytek Sponza 1.59-1.73 / 1.27, White
+Room 0.90 / 0.89, Stanford Bunny 0.88 / 0.96, Dragon 0.74 / 0.80, where without the rule the
+Bunny and the Dragon gave 0.82 and 0.54 (each ray of a row of pixels takes its own path through
+fine geometry: 1.4 single-ray node visits per packet entry on the Dragon, 15 on Crytek Sponza).
+Tracing a packet's last few rays on their own from the node where they are left (Embree's hybrid
+switch, at 4 or 8 rays) was slower on all four. Packets stay off by default.
 """
 
 from __future__ import annotations
@@ -35,6 +38,12 @@ from .wide import MARGIN, widen
 
 PACKET = 32
 """Rays per packet (a multiple of 8)."""
+MIN_SHARED = 8
+"""A packet whose boxes were entered by fewer than this many of its rays on average (fine geometry
+seen from afar: each ray of a row of pixels takes its own path) is slower than its rays traced one
+by one; the next ``RETRY`` packets are then traced ray by ray (their neighbours in the image are
+likely the same) before the next packet is tried."""
+RETRY = 8
 SPREAD = np.float32(0.12)
 """A packet is coherent when, per axis, its unit directions differ by at most this much (about
 7 degrees): wider packets enter too many boxes that few of their rays need."""
@@ -131,7 +140,9 @@ def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_
 @kernel
 def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face, out_u, out_v,
                    st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rset, rkk, act):
-    """Trace rays ``[b, e)`` (coherent, at most ``PACKET``) as one packet; writes their hits."""
+    """Trace rays ``[b, e)`` (coherent, at most ``PACKET``) as one packet; writes their hits.
+    Returns ``(entries, active)``: the entries the packet visited and, summed over them, the
+    rays that entered each (their ratio over ``e - b`` is the packet's use of its lanes)."""
     n_rays = e - b
     stride = nodes.shape[1]
     ints = nodes.view(np.int32)
@@ -186,8 +197,10 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
     cur = 0
     cnt = 0
     sp = 0
+    entries = 0
+    active = 0
     if lo_t > cull:
-        return
+        return entries, active
     slot = -1  # the root: every ray active
     while True:
         # the rays that enter this entry's box, each within its own interval and best hit
@@ -206,12 +219,14 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
                 mm &= mm - 1
                 n_act += 1
                 t_hi = max(t_hi, rays[7 * 64 + j])
+        entries += 1
+        active += n_act
         if n_act == 0:
             pass
         elif cnt == 0:
             mask = packet_node_test8(nodes, cur * stride, o_near, o_far, pb, lo_t, t_hi, dist)
             if mask != 0:
-                nh = order_children(ints, cur, width, mask, dist, hd, hc, hn, hs)  # near to far
+                nh = order_children(ints, cur, width, mask, dist, hd, hc, hn, hs, True)  # near to far
                 for j in range(nh - 1, 0, -1):
                     st_node[sp] = hc[j]
                     st_cnt[sp] = hn[j]
@@ -264,6 +279,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         i = b + j
         if out_face[i] >= 0:
             out_t[i] = best[j]
+    return entries, active
 
 
 @parallel_kernel
@@ -275,7 +291,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     ``vector.closest_batch``'s (``out_stats`` unused: no work counts)."""
     n = org.shape[0]
     n_packets = (n + PACKET - 1) // PACKET
-    per = max(1, block // PACKET)  # packets per block
+    per = max(1, 4 * block // PACKET)  # packets per prange iteration: 4 blocks, so that the choice carries
     for g in prange((n_packets + per - 1) // per):
         st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
         st_slot = np.empty(n_stack, np.int32)
@@ -285,14 +301,18 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
         rset = np.empty((64, 6), np.float32)
         rkk = np.empty((64, 3), np.int64)
         act = np.empty(8, np.int64)
+        wait = 0  # packets to trace ray by ray before the next try as a packet
         for p in range(g * per, min(n_packets, (g + 1) * per)):
             b = p * PACKET
             e = min(n, b + PACKET)
-            if width == 8 and coherent(dirs, b, e):
-                closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face, out_u, out_v,
-                               st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb,
-                               best, rset, rkk, act)
+            if wait == 0 and width == 8 and coherent(dirs, b, e):
+                entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face,
+                                                 out_u, out_v, st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs,
+                                                 o_near, o_far, rk, rays, pb, best, rset, rkk, act)
+                if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
+                    wait = RETRY
                 continue
+            wait = max(0, wait - 1)
             for i in range(b, e):
                 t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
                                                    dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,

@@ -41,18 +41,19 @@ DOWN = np.float32(1.0) - ROBUST
 
 # ---------------------------------------------------------------- node tests
 @inline
-def node_test8(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+def node_test8(nodes, base, n0, n1, n2, f0, f1, f2, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
     """Entry/exit of the ray in the 8 child boxes of the record at ``nodes.flat[base:]``; returns
     the bit mask of the children entered (within ``[t_lo, t_hi]``) and stores their entries in
-    ``dist[0:8]``. ``o_near, o_far`` are the per-ray row offsets (3 each, packed)."""
+    ``dist[0:8]``. ``n0, n1, n2`` and ``f0, f1, f2`` are the per-ray offsets of the near and far
+    rows of each axis (``near_far``), scalars so that they stay in registers."""
     vx, vy, vz = splat8f(ox), splat8f(oy), splat8f(oz)
     wx, wy, wz = splat8f(ix), splat8f(iy), splat8f(iz)
-    t0 = vmax(vmul(vsub(load8f(nodes, base + o_near[0]), vx), wx), splat8f(t_lo))
-    t0 = vmax(vmul(vsub(load8f(nodes, base + o_near[1]), vy), wy), t0)
-    t0 = vmax(vmul(vsub(load8f(nodes, base + o_near[2]), vz), wz), t0)
-    t1 = vmin(vmul(vsub(load8f(nodes, base + o_far[0]), vx), wx), splat8f(F32_INF))
-    t1 = vmin(vmul(vsub(load8f(nodes, base + o_far[1]), vy), wy), t1)
-    t1 = vmin(vmul(vsub(load8f(nodes, base + o_far[2]), vz), wz), t1)
+    t0 = vmax(vmul(vsub(load8f(nodes, base + n0), vx), wx), splat8f(t_lo))
+    t0 = vmax(vmul(vsub(load8f(nodes, base + n1), vy), wy), t0)
+    t0 = vmax(vmul(vsub(load8f(nodes, base + n2), vz), wz), t0)
+    t1 = vmin(vmul(vsub(load8f(nodes, base + f0), vx), wx), splat8f(F32_INF))
+    t1 = vmin(vmul(vsub(load8f(nodes, base + f1), vy), wy), t1)
+    t1 = vmin(vmul(vsub(load8f(nodes, base + f2), vz), wz), t1)
     t1 = select_gt(t1, splat8f(F0), vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))
     t1 = vmin(t1, splat8f(t_hi))
     store8f(dist, 0, t0)
@@ -60,16 +61,16 @@ def node_test8(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, d
 
 
 @inline
-def node_test4(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+def node_test4(nodes, base, n0, n1, n2, f0, f1, f2, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
     """``node_test8`` for 4 children."""
     vx, vy, vz = splat4f(ox), splat4f(oy), splat4f(oz)
     wx, wy, wz = splat4f(ix), splat4f(iy), splat4f(iz)
-    t0 = vmax(vmul(vsub(load4f(nodes, base + o_near[0]), vx), wx), splat4f(t_lo))
-    t0 = vmax(vmul(vsub(load4f(nodes, base + o_near[1]), vy), wy), t0)
-    t0 = vmax(vmul(vsub(load4f(nodes, base + o_near[2]), vz), wz), t0)
-    t1 = vmin(vmul(vsub(load4f(nodes, base + o_far[0]), vx), wx), splat4f(F32_INF))
-    t1 = vmin(vmul(vsub(load4f(nodes, base + o_far[1]), vy), wy), t1)
-    t1 = vmin(vmul(vsub(load4f(nodes, base + o_far[2]), vz), wz), t1)
+    t0 = vmax(vmul(vsub(load4f(nodes, base + n0), vx), wx), splat4f(t_lo))
+    t0 = vmax(vmul(vsub(load4f(nodes, base + n1), vy), wy), t0)
+    t0 = vmax(vmul(vsub(load4f(nodes, base + n2), vz), wz), t0)
+    t1 = vmin(vmul(vsub(load4f(nodes, base + f0), vx), wx), splat4f(F32_INF))
+    t1 = vmin(vmul(vsub(load4f(nodes, base + f1), vy), wy), t1)
+    t1 = vmin(vmul(vsub(load4f(nodes, base + f2), vz), wz), t1)
     t1 = select_gt(t1, splat4f(F0), vmul(t1, splat4f(UP)), vmul(t1, splat4f(DOWN)))
     t1 = vmin(t1, splat4f(t_hi))
     store4f(dist, 0, t0)
@@ -77,10 +78,11 @@ def node_test4(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, d
 
 
 @inline
-def node_test(width, nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+def node_test(width, nodes, base, rows, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist):
+    n0, n1, n2, f0, f1, f2 = rows
     if width == 8:
-        return node_test8(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist)
-    return node_test4(nodes, base, o_near, o_far, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist)
+        return node_test8(nodes, base, n0, n1, n2, f0, f1, f2, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist)
+    return node_test4(nodes, base, n0, n1, n2, f0, f1, f2, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist)
 
 
 # ---------------------------------------------------------------- leaf blocks
@@ -141,6 +143,16 @@ def lane_scalar(blocks, blk, lane, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_
 
 
 # ---------------------------------------------------------------- per ray
+@inline
+def near_far(width, ix, iy, iz):
+    """The offsets of the near and far bound rows of each axis in a node record, from the signs
+    of the inverse direction: ``(near x, near y, near z, far x, far y, far z)``."""
+    n0 = 0 if ix >= F0 else 3 * width
+    n1 = width if iy >= F0 else 4 * width
+    n2 = 2 * width if iz >= F0 else 5 * width
+    return n0, n1, n2, 3 * width - n0, 5 * width - n1, 7 * width - n2
+
+
 @inline
 def _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk):
     o_near[0] = 0 if ix >= F0 else 3 * width
@@ -209,9 +221,10 @@ def leaf_any(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, 
 
 
 @inline
-def order_children(ints, node, width, mask, dist, hd, hc, hn, hs):
-    """The children of ``mask`` sorted near to far by entry distance into ``hd, hc, hn`` and their
-    slots ``node * 8 + c`` into ``hs`` (insertion, stable in child order); returns how many."""
+def order_children(ints, node, width, mask, dist, hd, hc, hn, hs, slots):
+    """The children of ``mask`` sorted near to far by entry distance into ``hd, hc, hn`` (insertion,
+    stable in child order) and, if ``slots`` (a constant: the packet tracer's), their slots
+    ``node * 8 + c`` into ``hs``; returns how many."""
     nh = 0
     while mask != 0:
         c = ctz(mask)
@@ -222,12 +235,14 @@ def order_children(ints, node, width, mask, dist, hd, hc, hn, hs):
             hd[j] = hd[j - 1]
             hc[j] = hc[j - 1]
             hn[j] = hn[j - 1]
-            hs[j] = hs[j - 1]
+            if slots:
+                hs[j] = hs[j - 1]
             j -= 1
         hd[j] = t0
         hc[j] = ints[node, 6 * width + c]
         hn[j] = ints[node, 7 * width + c]
-        hs[j] = node * 8 + c
+        if slots:
+            hs[j] = node * 8 + c
         nh += 1
     return nh
 
@@ -242,6 +257,7 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
     ints = nodes.view(np.int32)
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
     _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    rows = near_far(width, ix, iy, iz)
     okx = pick(ox, oy, oz, kx)
     oky = pick(ox, oy, oz, ky)
     okz = pick(ox, oy, oz, kz)
@@ -260,7 +276,7 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
     while True:
         if cnt == 0:  # an inner node: test its children
             visits += 1
-            mask = node_test(width, nodes, cur * stride, o_near, o_far, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
+            mask = node_test(width, nodes, cur * stride, rows, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
             if mask != 0:
                 node = cur
                 k = ctz(mask)
@@ -280,7 +296,7 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
                     cur = ints[node, 6 * width + k]
                     cnt = ints[node, 7 * width + k]
                     continue
-                nh = order_children(ints, node, width, mask, dist, hd, hc, hn, hs)
+                nh = order_children(ints, node, width, mask, dist, hd, hc, hn, hs, False)
                 for j in range(nh - 1, 0, -1):  # far to near, the nearest visited next
                     st_node[sp] = hc[j]
                     st_cnt[sp] = hn[j]
@@ -322,6 +338,7 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
     ints = nodes.view(np.int32)
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
     _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    rows = near_far(width, ix, iy, iz)
     okx = pick(ox, oy, oz, kx)
     oky = pick(ox, oy, oz, ky)
     okz = pick(ox, oy, oz, kz)
@@ -334,7 +351,7 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
     while True:
         if cnt == 0:
             visits += 1
-            mask = node_test(width, nodes, cur * stride, o_near, o_far, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
+            mask = node_test(width, nodes, cur * stride, rows, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
             if mask != 0:
                 node = cur
                 k = ctz(mask)
@@ -353,7 +370,7 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
                     cur = ints[node, 6 * width + k2]
                     cnt = ints[node, 7 * width + k2]
                     continue
-                nh = order_children(ints, node, width, mask, dist, hd, hc, hn, hs)
+                nh = order_children(ints, node, width, mask, dist, hd, hc, hn, hs, False)
                 for j in range(nh - 1):  # near to far, the farthest visited next
                     st_node[sp] = hc[j]
                     st_cnt[sp] = hn[j]
