@@ -245,3 +245,46 @@ def test_huge_straddlers_kept_whole_on_the_stadium():
     keep = bonsai_bvh.build(v, f, method="bonsais", huge_straddler=0.5, mini_tree_size=64)
     assert keep.build_stats["huge_straddlers_kept"] > 0
     assert keep.check() == []
+
+
+@pytest.mark.parametrize("mode", ["all", "per_reference", "mixed"])
+def test_candidate_planes_in_parallel_decide_as_one_group_at_a_time(mode):
+    """``decide_level_planes`` (the top levels' candidate planes spread over (group, candidate)
+    tasks) gives every group the decision and the per-row flags of ``decide_group`` run on its
+    own, on the root and on four slices of it. (``decide_group`` leaves the flags of earlier
+    candidates on rows that do not straddle the chosen plane; ``apply_group`` reads only the
+    straddlers'.)"""
+    from bonsai_bvh.builders.common import References
+    from bonsai_bvh.builders.split_partition import MODES, N_DEC, decide_group, decide_level_planes
+    from bonsai_bvh.kernels.aabb import face_references
+    from bonsai_bvh.kernels.rows import centroid_bounds
+
+    v, f = mixed_mesh(seed=11)
+    refs = References(*face_references(v, f))
+    lo, hi, fc = refs.lower.copy(), refs.upper.copy(), refs.face.copy()
+    n = len(fc)
+    # groups: the whole, and four unequal slices of it (the kernels only read rows)
+    cuts = [0, n // 7, n // 3, n // 2, n]
+    groups = np.array([[0, n, n]] + [[a, b - a, b - a] for a, b in zip(cuts[:-1], cuts[1:])], np.int64)
+    cbs = np.empty((len(groups), 6), np.float32)
+    for g, (b, m, _) in enumerate(groups):
+        centroid_bounds(lo, hi, b, b + m, cbs[g])
+    for sel in ([0], [1, 2, 3, 4]):
+        gs, cb = np.ascontiguousarray(groups[sel]), np.ascontiguousarray(cbs[sel])
+        flags = np.zeros(n, np.uint8)
+        out = np.empty((len(sel), N_DEC), np.float64)
+        decide_level_planes(lo, hi, fc, v, f, gs, cb, 8, MODES[mode], np.inf, False, False, 16, flags,
+                            np.zeros((3, n), np.uint8), out)
+        for g in range(len(sel)):
+            b, m = gs[g, 0], gs[g, 1]
+            one_flags = np.zeros(n, np.uint8)
+            one = np.empty(N_DEC, np.float64)
+            decide_group(lo, hi, fc, v, f, b, m, cb[g], 8, MODES[mode], np.inf, False, False, 16, one_flags,
+                         np.empty((10, 6), np.float32), one, np.empty(N_DEC, np.float64))
+            np.testing.assert_array_equal(out[g], one)
+            if one[0] == 1:  # a split: the flags of the plane's straddlers (the only ones read)
+                axis, p = int(one[1]), np.float32(one[2]) * np.float32(0.5)
+                st = (lo[b:b + m, axis] < p) & (p < hi[b:b + m, axis])
+                assert st.any()
+                np.testing.assert_array_equal(flags[b:b + m][st], one_flags[b:b + m][st])
+        assert (out[:, 0] == 1).any(), "the test should see splits"

@@ -37,6 +37,10 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
    scenes tried (the clipped boxes are tight enough that one-piece straddlers do not occur).
 5. Recurse until groups hold at most ``T`` references; then Bonsai's phases B-D.
 
+Each level's groups are decided in parallel (:func:`decide_level`); on the levels with candidate
+planes, which hold one to a few large groups, the work is spread over (group, candidate) tasks
+instead (:func:`decide_level_planes`, the same decisions).
+
 **Memory, in place and growing (the slides).** One segment of ``(1 + growth) N`` rows (references
 and a decision flag each), filled in place. Each group owns a slice ``[b, b + cap)`` holding its
 ``n`` references first. A split group is reordered into ``[left-only | split | right-only]``; each
@@ -427,6 +431,76 @@ def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, 
                      huge, shrink, aside, n_planes, flags, boxes, out[g], trial)
 
 
+@parallel_kernel
+def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, aside,
+                        n_planes, flags, cand_flags, out):
+    """``decide_level`` for a level with ``n_planes > 0`` candidate planes: the same decisions
+    (those of ``decide_group``), with the work spread over (group, candidate) pairs rather than
+    groups, since these are the top levels, of one to a few large groups. Three steps, each a
+    ``prange``: the candidate planes (midpoint and object bins in one task, spatial bins in
+    another), the evaluation of each candidate on its own flags (``cand_flags (3, rows)`` uint8
+    scratch), then the cheapest per group and its flags copied to ``flags``."""
+    n_g = groups.shape[0]
+    cand_axis = np.full((n_g, 3), -1, np.int64)
+    cand_plane = np.zeros((n_g, 3), np.float32)
+    for task in prange(2 * n_g):  # 1. the candidate planes
+        g = task // 2
+        b = groups[g, 0]
+        n = groups[g, 1]
+        if n <= t_max:
+            continue
+        cb = groups_cb[g]
+        if task % 2 == 0:
+            a0, p0 = midpoint_plane(cb)
+            cand_axis[g, 0] = a0
+            cand_plane[g, 0] = p0
+            bins = np.empty((n_planes, 6), np.float32)
+            counts = np.empty(n_planes, np.int64)
+            oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
+            cand_axis[g, 1] = oa
+            cand_plane[g, 1] = op
+        else:
+            gb = np.empty(6, np.float32)
+            rows_box(lower, upper, b, b + n, gb)
+            sscratch = new_spatial_scratch(n_planes)
+            spatial_bins(lower, upper, face, faces, vertices, b, b + n, gb[:3], gb[3:], n_planes, sscratch,
+                         np.int32(-1))
+            sa, sk, _ = spatial_sweep(n, n_planes, sscratch)
+            if sa >= 0:
+                cand_axis[g, 2] = sa
+                cand_plane[g, 2] = sscratch[3][sa, sk] * np.float32(2)
+    trials = np.zeros((n_g, 3, N_DEC), np.float64)
+    for task in prange(3 * n_g):  # 2. each candidate on its own flags
+        g = task // 3
+        c = task % 3
+        # all centroids in one point: the group stays whole (see decide_group)
+        if groups[g, 1] <= t_max or cand_axis[g, 0] < 0 or cand_axis[g, c] < 0:
+            continue
+        boxes = np.empty((10, 6), np.float32)
+        evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],
+                       cand_plane[g, c], mode, huge, shrink, aside, cand_flags[c], boxes, trials[g, c])
+    for g in prange(n_g):  # 3. the cheapest, chosen as decide_group does (first of equal costs)
+        for k in range(N_DEC):
+            out[g, k] = 0.0
+        out[g, D_ACTION] = FINAL
+        if groups[g, 1] <= t_max or cand_axis[g, 0] < 0:
+            continue
+        best = np.inf
+        best_c = -1
+        for c in range(3):
+            if cand_axis[g, c] < 0 or trials[g, c, D_ACTION] == FINAL:
+                continue
+            cost = trials[g, c, D_SPLIT] if trials[g, c, D_ACTION] == SPLIT else trials[g, c, D_KEEP]
+            if cost < best:
+                best = cost
+                best_c = c
+        if best_c >= 0:
+            for k in range(N_DEC):
+                out[g, k] = trials[g, best_c, k]
+            for r in range(groups[g, 0], groups[g, 0] + groups[g, 1]):
+                flags[r] = cand_flags[best_c, r]
+
+
 @kernel
 def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q_lower, q_upper, q_face, q):
     """Split straddler ``r`` of a splitting group; returns ``(goes_left, q)``.
@@ -681,9 +755,17 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             idx = np.flatnonzero(level[:, 0] == s)
             lo, hi, fc, fl = segs[s]
             sub = np.empty((idx.size, N_DEC), np.float64)
-            decide_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
-                         np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), bool(aside),
-                         int(n_planes) if levels <= plane_levels else 0, fl, sub)
+            args = (lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
+                    np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), bool(aside))
+            planes = int(n_planes) if levels <= plane_levels else 0
+            if planes > 0:
+                cand_flags = np.zeros((3, fl.shape[0]), np.uint8)
+                ledger.alloc(cand_flags.nbytes)
+                decide_level_planes(*args, planes, fl, cand_flags, sub)
+                ledger.free(cand_flags.nbytes)
+                del cand_flags
+            else:
+                decide_level(*args, 0, fl, sub)
             dec[idx] = sub
         action = dec[:, D_ACTION].astype(np.int64)
         extra = dec[:, D_EXTRA].astype(np.int64)
