@@ -167,6 +167,27 @@ def test_bad_rays(args, exc, text):
         bvh.occluded(*args)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_bad_rays_found_in_a_large_batch(threads):
+    """The one-pass check (``kernels/scan.py``) scans parts of 16384 rows in parallel: the first bad
+    row of the whole batch is the one reported, whichever part holds it and whatever the threads."""
+    bvh = bonsai_bvh.build(V, F)
+    n = 50_000
+    o, d = np.zeros((n, 3)), np.ones((n, 3))
+    o2, d2 = o.copy(), d.copy()
+    d2[[20001, 40000]] = 0  # two bad directions in two parts: the first is reported
+    with pytest.raises(ValueError, match="directions must be non-zero, got .* at row 20001"):
+        bvh.intersect(o2, d2, n_threads=threads)
+    o2[[45000, 33000]] = 5e18  # and a bad origin, in a later part: origins are checked first
+    with pytest.raises(ValueError, match=r"origins must lie within .* at row 33000"):
+        bvh.occluded(o2, d2, n_threads=threads)
+    d3 = d.copy()
+    d3[16384, 2] = np.nan  # the first row of the second part
+    with pytest.raises(ValueError, match="directions must be finite, got .* at row 16384"):
+        bvh.intersect(o, d3, n_threads=threads)
+    assert bvh.intersect(o, d, n_threads=threads).face.shape == (n,)  # and a good batch passes
+
+
 def test_bad_ray_bounds_and_width():
     bvh = bonsai_bvh.build(V, F)
     o, d = np.zeros((2, 3)), np.ones((2, 3))

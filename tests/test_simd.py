@@ -218,3 +218,27 @@ def test_row_half_area_is_the_scalar_formula():
     d = (hi + (-lo)).astype(np.float32)
     want = (d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2]) + d[:, 2] * d[:, 0]
     np.testing.assert_array_equal(out, want.astype(np.float32))
+
+
+@njit(cache=False)
+def _prefetch_sum(a):
+    s = np.float32(0)
+    for i in range(a.shape[0]):
+        S.prefetch(a, min(i + 16, a.shape[0] - 1))
+        s += a[i]
+    return s
+
+
+def test_prefetch_changes_nothing_and_compiles_to_a_prefetch():
+    """``prefetch`` is a hint: the sum is the plain one; on x86-64 the loop holds a ``prefetcht0``
+    (arm64: ``prfm``)."""
+    a = np.random.default_rng(5).random(1000).astype(np.float32)
+    expect = np.float32(0)
+    for x in a:
+        expect += x
+    assert _prefetch_sum(a) == expect
+    asm = _prefetch_sum.inspect_asm(_prefetch_sum.signatures[0])
+    if platform.machine() in ("x86_64", "AMD64"):
+        assert re.search(r"\bprefetcht0\b", asm)
+    elif platform.machine() in ("arm64", "aarch64"):
+        assert re.search(r"\bprfm\b", asm)

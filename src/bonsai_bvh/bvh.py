@@ -189,7 +189,8 @@ class BVH:
             the 8 runs after a packet whose boxes were entered by fewer than 8 of its rays on
             average, ray by ray. Same results either way. Off by default: measured at 0.9 to 1.35
             times the single-ray speed on primary rays (the most on interiors with large faces,
-            the least on a fine scanned model seen whole; ``traversal/packet.py``).
+            the least on a fine scanned model seen whole; ``traversal/packet.py``). At width 4
+            and with ``tracer="scalar"`` there are no packets: the rays are traced one by one.
 
         Returns
         -------

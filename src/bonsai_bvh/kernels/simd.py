@@ -5,7 +5,7 @@ vectoriser, numba PR #8852), so the box tests of a wide BVH node compile to scal
 Numba type is held in an LLVM ``<N x float>`` / ``<N x i32>`` value (``register_model``), and every
 operation is an ``@intrinsic`` that emits generic LLVM IR: vector loads and stores, ``fadd``,
 ``fcmp`` + ``select``, ``bitcast`` of an ``<N x i1>`` compare to an integer bit mask, ``llvm.cttz``,
-``llvm.ctpop``, ``llvm.fabs``, ``llvm.masked.compressstore``. LLVM lowers them for whatever CPU
+``llvm.ctpop``, ``llvm.fabs``, ``llvm.masked.compressstore``, ``llvm.prefetch``. LLVM lowers them for whatever CPU
 Numba targets: SSE to AVX-512 on x86-64 (one ``vcmpleps`` into a ``k`` mask, ``tzcnt`` to walk its
 bits), NEON on arm64 (an 8-lane op becomes two 4-lane ones). Nothing here is target-specific;
 :func:`native_lanes` tells Python code which width fills a register, and the kernels work at
@@ -303,6 +303,25 @@ def popcount(typingctx, m):
     return types.int64(m), codegen
 
 
+@intrinsic
+def prefetch(typingctx, arr, idx):
+    """Ask for the cache line that holds ``arr.flat[idx]`` (``llvm.prefetch``: read, keep in all
+    cache levels; ``prefetcht0`` on x86-64, ``prfm pldl1keep`` on arm64). Changes no result."""
+    if not (_is_array4(arr) and isinstance(idx, types.Integer)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        p = _elem_pointer(context, builder, sig.args[0], args[0], args[1], sig.args[1], ir.FloatType())
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(p, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return types.none(arr, idx), codegen
+
+
 def _make_compress(vt: Vec):
     @intrinsic
     def compress(typingctx, arr, idx, v, mask):
@@ -346,4 +365,4 @@ __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
            "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",
-           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "ctz", "popcount", "row_half_area"]
+           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "ctz", "popcount", "row_half_area", "prefetch"]

@@ -9,6 +9,10 @@ bit: the same float32 operations in the same order, lane by lane, and the same r
   entry and three ``vmin`` into the exit (a NaN from a ray lying in a face plane is ignored, as in
   the scalar slab), the exit widened by ``2 gamma(3)`` of its magnitude, one compare into a bit
   mask, and the entry distances stored for ordering.
+* **Prefetch**: the line of a node's child indices and counts is asked for before its boxes are
+  tested, so that its load overlaps the test (measured interleaved, bonsais, 2 threads, 512 x 512
+  rays of 8 scenes: x0.95-1.22, geometric mean about x1.04; the most on the Dragon, x1.10-1.22,
+  and the composite's AO rays, x1.12, whose trees do not fit in the caches).
 * **Control flow** (as Embree): no child hit pops the stack; one is visited next without a push;
   two are ordered by one compare; more are sorted by entry distance (insertion into a small
   array). Closest hit visits the nearest next and pushes the rest far to near (popped entries
@@ -29,8 +33,8 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
-from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, select_gt, splat4f,
-                            splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
+from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, prefetch, select_gt,
+                            splat4f, splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
 from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup, watertight9
 from .wide import MARGIN, ROBUST, widen
 
@@ -276,6 +280,7 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
     while True:
         if cnt == 0:  # an inner node: test its children
             visits += 1
+            prefetch(nodes, cur * stride + 6 * width)  # the children's line, read after the test
             mask = node_test(width, nodes, cur * stride, rows, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
             if mask != 0:
                 node = cur
@@ -351,6 +356,7 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
     while True:
         if cnt == 0:
             visits += 1
+            prefetch(nodes, cur * stride + 6 * width)  # the children's line, read after the test
             mask = node_test(width, nodes, cur * stride, rows, ox, oy, oz, ix, iy, iz, t_min, cull, dist)
             if mask != 0:
                 node = cur
