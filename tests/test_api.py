@@ -178,8 +178,8 @@ def test_bad_rays_found_in_a_large_batch(threads):
     d2[[20001, 40000]] = 0  # two bad directions in two parts: the first is reported
     with pytest.raises(ValueError, match="directions must be non-zero, got .* at row 20001"):
         bvh.intersect(o2, d2, n_threads=threads)
-    o2[[45000, 33000]] = 5e18  # and a bad origin, in a later part: origins are checked first
-    with pytest.raises(ValueError, match=r"origins must lie within .* at row 33000"):
+    o2[[45000, 30000]] = 5e18  # and bad origins in parts 2 and 1: origins are checked first
+    with pytest.raises(ValueError, match=r"origins must lie within .* at row 30000"):
         bvh.occluded(o2, d2, n_threads=threads)
     d3 = d.copy()
     d3[16384, 2] = np.nan  # the first row of the second part
