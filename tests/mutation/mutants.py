@@ -208,9 +208,10 @@ MUTANTS = [
     Mutant("coordinate range unchecked", "_validate.py",
            (("        ok = bool(np.abs(out).max() <= MAX_COORDINATE)  # False for NaN too", "        ok = bool(np.isfinite(out).all())"),),
            tests=["tests/test_api.py"], why="coordinates beyond 1.8e18 reach the kernels"),
-    Mutant("ray scan keeps the last part's bad row", "kernels/scan.py",
-           (("        if bad_o < 0:\n            bad_o = first[p, 0]\n", "        if first[p, 0] >= 0:\n            bad_o = first[p, 0]\n"),),
-           tests=["tests/test_api.py"], why="an error names another row than the first bad one"),
+    Mutant("ray scan merges the first part only", "kernels/scan.py",
+           (("    for p in range(n_parts):\n        if bad_o < 0:", "    for p in range(1):\n        if bad_o < 0:"),),
+           tests=["tests/test_api.py"], why="a bad ray past the first 16384 reaches the kernels (the scan's row "
+                                            "only says that there is one: the numpy code names it)"),
     Mutant("ray scan ignores the origin range", "kernels/scan.py",
            (("        good = (a0 <= lim) & (a1 <= lim) & (a2 <= lim) & ", "        good = (a0 == a0) & (a1 == a1) & (a2 == a2) & "),),
            tests=["tests/test_api.py"], why="origins beyond 1.8e18 reach the kernels"),
