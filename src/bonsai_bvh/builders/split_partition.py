@@ -361,6 +361,21 @@ def object_plane(lower, upper, b, n, cb, k, bins, counts):
 
 
 @kernel
+def spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes):
+    """The cheapest of ``n_planes`` spatial bins over the box of rows ``[b, b + n)`` (triangles
+    clipped into the bins, as the SBVH's spatial splits; ``sbvh.spatial_bins``): ``(axis,
+    plane2)``, the plane doubled, axis -1 when no plane leaves references on both sides."""
+    gb = np.empty(6, np.float32)
+    rows_box(lower, upper, b, b + n, gb)
+    sscratch = new_spatial_scratch(n_planes)
+    spatial_bins(lower, upper, face, faces, vertices, b, b + n, gb[:3], gb[3:], n_planes, sscratch, np.int32(-1))
+    sa, sk, _ = spatial_sweep(n, n_planes, sscratch)
+    if sa < 0:
+        return -1, np.float32(0)
+    return sa, sscratch[3][sa, sk] * np.float32(2)
+
+
+@kernel
 def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, huge, shrink, aside, n_planes, flags,
                  boxes, out, trial):
     """Steps 1-4 for group ``[b, b + n)``: FINAL when it holds at most ``t_max`` references;
@@ -388,15 +403,7 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
         oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
         cand_axis[1] = oa
         cand_plane[1] = op
-        gb = np.empty(6, np.float32)
-        rows_box(lower, upper, b, b + n, gb)
-        sscratch = new_spatial_scratch(n_planes)
-        spatial_bins(lower, upper, face, faces, vertices, b, b + n, gb[:3], gb[3:], n_planes, sscratch,
-                     np.int32(-1))
-        sa, sk, _ = spatial_sweep(n, n_planes, sscratch)
-        if sa >= 0:
-            cand_axis[2] = sa
-            cand_plane[2] = sscratch[3][sa, sk] * np.float32(2)
+        cand_axis[2], cand_plane[2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
     best = np.inf
     best_c = -1
     last = -1
@@ -460,15 +467,7 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
             cand_axis[g, 1] = oa
             cand_plane[g, 1] = op
         else:
-            gb = np.empty(6, np.float32)
-            rows_box(lower, upper, b, b + n, gb)
-            sscratch = new_spatial_scratch(n_planes)
-            spatial_bins(lower, upper, face, faces, vertices, b, b + n, gb[:3], gb[3:], n_planes, sscratch,
-                         np.int32(-1))
-            sa, sk, _ = spatial_sweep(n, n_planes, sscratch)
-            if sa >= 0:
-                cand_axis[g, 2] = sa
-                cand_plane[g, 2] = sscratch[3][sa, sk] * np.float32(2)
+            cand_axis[g, 2], cand_plane[g, 2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
     trials = np.zeros((n_g, 3, N_DEC), np.float64)
     for task in prange(3 * n_g):  # 2. each candidate on its own flags
         g = task // 3
