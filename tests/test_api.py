@@ -169,8 +169,9 @@ def test_bad_rays(args, exc, text):
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_bad_rays_found_in_a_large_batch(threads):
-    """The one-pass check (``kernels/scan.py``) scans parts of 16384 rows in parallel: the first bad
-    row of the whole batch is the one reported, whichever part holds it and whatever the threads."""
+    """The one-pass check (``kernels/scan.py``) scans parts of 16384 rows in parallel: a bad row in
+    any part is found, and the first bad row of the whole batch is the one reported, whichever part
+    holds it and whatever the threads."""
     bvh = bonsai_bvh.build(V, F)
     n = 50_000
     o, d = np.zeros((n, 3)), np.ones((n, 3))

@@ -182,16 +182,15 @@ def test_packets_that_do_not_pay_go_ray_by_ray():
     n_stack = stack_size(data.depth, 8)
     out = (np.empty(len(o), np.float32), np.empty(len(o), np.int32), np.empty(len(o), np.float32),
            np.empty(len(o), np.float32))
-    sc = ray_scratch.py_func(n_stack)
-    extra = (np.empty(8 * 64, np.float32), np.empty(12, np.float32), np.empty(64, np.float32),
-             np.empty((64, 6), np.float32), np.empty((64, 3), np.int64), np.empty(8, np.int64))
+    st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch.py_func(n_stack)
+    st_slot, o_near, o_far, *extra = packet.packet_scratch.py_func(n_stack)
     t0, t1 = np.zeros(len(o), np.float32), np.full(len(o), np.inf, np.float32)
     pays = []
     for s in range(0, len(o), 32):
         if not _coherent(d, s, s + 32):  # the column where a direction component changes sign
             continue
-        entries, active = packet.closest_packet(data.nodes, data.blocks, 8, o, d, t0, t1, s, s + 32, *out, *sc[:2],
-                                                np.empty(n_stack, np.int32), *sc[2:], *extra)
+        entries, active = packet.closest_packet(data.nodes, data.blocks, 8, o, d, t0, t1, s, s + 32, *out, st_node,
+                                                st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, *extra)
         pays.append(active >= packet.MIN_SHARED * entries)
         for x, y in zip((a.t, a.face, a.u, a.v), out):
             np.testing.assert_array_equal(y[s:s + 32], x[s:s + 32])

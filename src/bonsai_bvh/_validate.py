@@ -5,7 +5,7 @@ ever sees C-contiguous float32 / int32 arrays of the right shape (one Numba spec
 kernel) and bad input raises a ``TypeError`` or ``ValueError`` that names the parameter and what
 was received, before any kernel runs (the style of scikit-image's ``check_nD`` and
 scipy's ``check_finite``). The one compiled function called first is ``kernels/scan.py``'s, which
-only reads the rays to find the first bad row; the message is then made here.
+only reads the rays to tell whether one is bad; the row and the message are then found here.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numbers
 
 import numpy as np
 
-from .kernels.scan import first_bad_rays
+from .kernels.scan import bad_rays
 
 MAX_COORDINATE = 1.8e18
 """Largest coordinate magnitude of vertices and ray origins (Embree documents the same bound).
@@ -157,10 +157,10 @@ def as_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(over="ignore", invalid="ignore"):
         o32 = np.ascontiguousarray(o, dtype=np.float32)
         d32 = np.ascontiguousarray(d, dtype=np.float32)
-    bad_o, bad_d = first_bad_rays(o32, d32, MAX_COORDINATE, MIN_DIRECTION)  # one pass, reads only
-    if bad_o >= 0:
+    bad_o, bad_d = bad_rays(o32, d32, MAX_COORDINATE, MIN_DIRECTION)  # one pass, reads only
+    if bad_o:
         check_coordinates(o32, o, "origins")
-    if bad_d >= 0:
+    if bad_d:
         if not np.isfinite(d32).all():
             bad = int(np.flatnonzero(~np.isfinite(d32).all(axis=1))[0])
             raise ValueError(f"directions must be finite, got {d[bad].tolist()} at row {bad}")

@@ -33,7 +33,7 @@ from numba import prange
 from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.simd import (ctz, le_mask, load8f, select_gt, splat8f, store8f, vmax, vmin, vmul, vsub)
 from .triangle import F0, pick, ray_setup
-from .vector import (DOWN, F32_INF, UP, _setup_rows, closest_one, leaf_closest, order_children, ray_scratch)
+from .vector import DOWN, F32_INF, UP, closest_one, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
 from .wide import MARGIN, widen
 
 PACKET = 32
@@ -189,7 +189,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         rays[7 * 64 + j] = np.float32(-np.inf)
     # the direction signs are the same for every ray: the near / far rows of the first serve all
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dirs[b, 0], dirs[b, 1], dirs[b, 2])
-    _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    o_near[0], o_near[1], o_near[2], o_far[0], o_far[1], o_far[2] = near_far(width, ix, iy, iz)
     n_groups = (n_rays + 7) // 8
     cull = np.float32(-np.inf)
     for j in range(n_rays):
@@ -246,10 +246,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
                     m &= m - 1
                     i = b + j
                     kx1, ky1, kz1 = rkk[j, 0], rkk[j, 1], rkk[j, 2]
-                    for q in range(3):
-                        rk[3 * q] = (3 * q + kx1) * 4
-                        rk[3 * q + 1] = (3 * q + ky1) * 4
-                        rk[3 * q + 2] = (3 * q + kz1) * 4
+                    leaf_rows(kx1, ky1, kz1, rk)
                     bt, bf, bu, bv = leaf_closest(blocks, cur, cnt, rk, org[i, 0], org[i, 1], org[i, 2], rset[j, 3],
                                                   rset[j, 4], rset[j, 5], kx1, ky1, kz1, rset[j, 0], rset[j, 1],
                                                   rset[j, 2], t_min[i], t_max[i], best[j], out_face[i], out_u[i],
@@ -282,6 +279,17 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
     return entries, active
 
 
+@inline
+def packet_scratch(n_stack):
+    """What ``closest_packet`` needs beyond ``vector.ray_scratch``: the stack's slot ids, the near /
+    far row offsets (3 each), the packet's rays in SoA (8 rows of 64), its bounds (12), the rays'
+    best ``t`` (64), their triangle-test setup (64 x 6 floats, 64 x 3 ints) and the active masks
+    of its groups of 8 (8)."""
+    return (np.empty(n_stack, np.int32), np.empty(3, np.int64), np.empty(3, np.int64), np.empty(8 * 64, np.float32),
+            np.empty(12, np.float32), np.empty(64, np.float32), np.empty((64, 6), np.float32),
+            np.empty((64, 3), np.int64), np.empty(8, np.int64))
+
+
 @parallel_kernel
 def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
                   out_stats):
@@ -293,14 +301,8 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     n_packets = (n + PACKET - 1) // PACKET
     per = max(1, 4 * block // PACKET)  # packets per prange iteration: 4 blocks, so that the choice carries
     for g in prange((n_packets + per - 1) // per):
-        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
-        st_slot = np.empty(n_stack, np.int32)
-        rays = np.empty(8 * 64, np.float32)
-        pb = np.empty(12, np.float32)
-        best = np.empty(64, np.float32)
-        rset = np.empty((64, 6), np.float32)
-        rkk = np.empty((64, 3), np.int64)
-        act = np.empty(8, np.int64)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
+        st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)
         wait = 0  # packets to trace ray by ray before the next try as a packet
         for p in range(g * per, min(n_packets, (g + 1) * per)):
             b = p * PACKET
@@ -316,7 +318,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
             for i in range(b, e):
                 t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
                                                    dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
-                                                   st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk)
+                                                   st_cnt, st_t, dist, hd, hc, hn, hs, rk)
                 out_t[i] = t
                 out_face[i] = f
                 out_u[i] = u

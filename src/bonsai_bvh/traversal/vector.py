@@ -158,13 +158,9 @@ def near_far(width, ix, iy, iz):
 
 
 @inline
-def _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk):
-    o_near[0] = 0 if ix >= F0 else 3 * width
-    o_near[1] = width if iy >= F0 else 4 * width
-    o_near[2] = 2 * width if iz >= F0 else 5 * width
-    o_far[0] = 3 * width - o_near[0]
-    o_far[1] = 5 * width - o_near[1]
-    o_far[2] = 7 * width - o_near[2]
+def leaf_rows(kx, ky, kz, rk):
+    """``rk``: the offsets in a leaf block of the rows of the permuted coordinates ``kx, ky, kz``
+    of the three vertices (9 entries, chosen once per ray)."""
     for corner in range(3):
         rk[3 * corner] = (3 * corner + kx) * 4
         rk[3 * corner + 1] = (3 * corner + ky) * 4
@@ -253,14 +249,14 @@ def order_children(ints, node, width, mask, dist, hd, hc, hn, hs, slots):
 
 @inline
 def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, st_t, dist,
-                hd, hc, hn, hs, o_near, o_far, rk):
+                hd, hc, hn, hs, rk):
     """Closest hit of one ray: ``(t, face, u, v, node_visits, triangle_tests)``; ``face = -1`` and
     ``t = inf`` for a miss. ``st_*`` is the stack (``stack_size`` entries), ``dist, hd, hc, hn``
-    scratch of ``W`` entries, ``o_near, o_far`` 3 and ``rk`` 9 int64 entries."""
+    scratch of ``W`` entries and ``rk`` 9 int64 entries."""
     stride = nodes.shape[1]
     ints = nodes.view(np.int32)
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-    _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    leaf_rows(kx, ky, kz, rk)
     rows = near_far(width, ix, iy, iz)
     okx = pick(ox, oy, oz, kx)
     oky = pick(ox, oy, oz, ky)
@@ -334,15 +330,14 @@ def closest_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_n
 
 
 @inline
-def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, hd, hc, hn, hs, o_near,
-            o_far, rk):
+def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node, st_cnt, dist, hd, hc, hn, hs, rk):
     """Whether the ray hits any triangle with ``t_min <= t <= t_max``: ``(hit, node_visits,
     triangle_tests)``. Children are visited far to near, as in the scalar tracer (any hit ends the
     search; see ``traversal/wide.py`` for why far first)."""
     stride = nodes.shape[1]
     ints = nodes.view(np.int32)
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-    _setup_rows(width, ix, iy, iz, kx, ky, kz, o_near, o_far, rk)
+    leaf_rows(kx, ky, kz, rk)
     rows = near_far(width, ix, iy, iz)
     okx = pick(ox, oy, oz, kx)
     oky = pick(ox, oy, oz, ky)
@@ -401,11 +396,10 @@ def any_one(nodes, blocks, width, ox, oy, oz, dx, dy, dz, t_min, t_max, st_node,
 def ray_scratch(n_stack):
     """The per-worker scratch of ``closest_one`` / ``any_one`` (``any_one`` leaves ``st_t`` unused):
     the traversal stack of ``n_stack`` entries (node, count, entry distance), a node's 8 entry
-    distances, the sorted hit children (distance, child, count, slot), the near / far row offsets
-    and the triangle rows ``rk``."""
+    distances, the sorted hit children (distance, child, count, slot) and the triangle rows ``rk``."""
     return (np.empty(n_stack, np.int32), np.empty(n_stack, np.int32), np.empty(n_stack, np.float32),
             np.empty(8, np.float32), np.empty(8, np.float32), np.empty(8, np.int32), np.empty(8, np.int32),
-            np.empty(8, np.int32), np.empty(3, np.int64), np.empty(3, np.int64), np.empty(9, np.int64))
+            np.empty(8, np.int32), np.empty(9, np.int64))
 
 
 @parallel_kernel
@@ -417,11 +411,11 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     n_blocks = (n + block - 1) // block
     keep = out_stats.shape[0] > 0
     for bi in prange(n_blocks):
-        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
                                                dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
-                                               hd, hc, hn, hs, o_near, o_far, rk)
+                                               hd, hc, hn, hs, rk)
             out_t[i] = t
             out_face[i] = f
             out_u[i] = u
@@ -438,11 +432,10 @@ def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out
     n_blocks = (n + block - 1) // block
     keep = out_stats.shape[0] > 0
     for bi in prange(n_blocks):
-        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk = ray_scratch(n_stack)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
         for i in range(bi * block, min(n, (bi + 1) * block)):
             h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
-                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, o_near, o_far,
-                                  rk)
+                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, rk)
             out_hit[i] = h
             if keep:
                 out_stats[i, 0] = vis
