@@ -202,6 +202,11 @@ def main(argv=None):
           f"medium quality through embreex measured in the same run, at {max(data['threads'])} threads (our builders on "
           "Numba threads, embreex's build on its own TBB threads and its tracing on Python threads). A ratio below 1 "
           "is a shorter build, above 1 more rays per second.\n")
+    if any(r.get("paired") for sc in data["scenes"] for r in sc["methods"]):
+        print("Each ratio is taken against Embree's build and traces timed alternately with that builder's own, "
+              "one round of each at a time (`\"paired\"` in the JSON), so that the machine's load, which changes "
+              "within a run on this shared machine, falls on both sides; the per-scene tables below give each "
+              "tracer's own measurement.\n")
     print(summary_markdown(data))
     print()
     if a.notes:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import mixed_mesh
 
-from bonsai_bvh.bench import report, suite
+from bonsai_bvh.bench import peers, report, suite
 from bonsai_bvh.cli import main
 
 
@@ -104,3 +104,64 @@ def test_work_table_relative_to_sweep():
     md = report.work_markdown(rows, ["sweep", "bonsais"])
     assert "| a | 1.00 / 1.00 / 1.00 | 0.50 / 1.00 / 2.00 |" in md
     assert "**0.500 / 1.000 / 2.000**" in md
+
+
+class _CountingPeer(peers.Peer):
+    """A peer that misses every ray and records its calls, to check the paired timings."""
+
+    name = "counting"
+    calls: list = []
+
+    @classmethod
+    def available(cls):
+        return True, ""
+
+    def build(self, vertices, faces):
+        self.calls.append("build")
+        return 0.25
+
+    def intersect(self, origins, directions, threads=1):
+        self.calls.append("intersect")
+        return np.full(len(origins), np.inf, np.float32), np.full(len(origins), -1, np.int32)
+
+    def occluded(self, origins, directions, t_max, threads=1):
+        self.calls.append("occluded")
+        return np.zeros(len(origins), bool)
+
+
+def test_bench_times_the_first_peer_beside_each_method(scene_file, monkeypatch):
+    monkeypatch.setitem(peers.PEERS, "counting", _CountingPeer)
+    _CountingPeer.calls = []
+    sc = suite.bench_scene(str(scene_file), ["binned"], ["counting"], [1], repeats=3, trace_repeats=2, size=32,
+                           memory=False, log=lambda *a: None)
+    own = list(_CountingPeer.calls)
+    # its own row: a first build, 3 timed builds, then per ray set one untimed and 2 timed queries of each kind
+    assert own[:4] == ["build"] * 4 and own.count("intersect") + own.count("occluded") > 0
+    row = sc["methods"][0]
+    p = row["paired"]
+    assert p["peer"] == "counting" and p["build_seconds"] == 0.25
+    for name in suite.RAY_SETS:  # the same queries as ours, each timed beside ours
+        assert set(p["traces"][name]) == {k for k in row["traces"][name] if k.endswith("_rays_per_s")}
+    assert "closest_packet_rays_per_s" in p["traces"]["primary"]
+    # 3 builds beside ours, and 2 of each query per ray set (3 sets x 2 kinds + packets)
+    assert own.count("build") == 4 + 3
+    assert own.count("intersect") == 3 * (1 + 2) + 3 * 2 + 2 and own.count("occluded") == 3 * (1 + 2) + 3 * 2
+    # the summary takes the paired numbers, not the peer's own row
+    row["paired"]["build_seconds"] = row.get("ready_seconds", row["build_seconds"]) / 3.0
+    md = report.summary_markdown({"threads": [1], "methods": ["binned"], "scenes": [sc]}, reference="counting")
+    cells = [c.strip() for c in [ln for ln in md.splitlines() if "binned" in ln][0].strip("|").split("|")]
+    assert cells[1] == "3.00"
+
+
+def test_summary_prefers_paired_timings():
+    sc = {"triangles": 10, "peers": [_row("embree", 1.0, 4e6, True)], "methods": [_row("binned", 2.0, 2e6)]}
+    sc["methods"][0]["paired"] = {"peer": "embree", "build_seconds": 0.5,
+                                  "traces": {s: {"closest_rays_per_s": 1e6, "any_rays_per_s": 8e6}
+                                             for s in ("primary", "ao", "diffuse")}}
+    md = report.summary_markdown({"threads": [1, 2], "methods": ["binned"], "scenes": [sc]})
+    cells = [c.strip() for c in [ln for ln in md.splitlines() if "binned" in ln][0].strip("|").split("|")]
+    assert cells[1] == "4.00" and cells[3:6] == ["2.00", "2.00", "0.25"]  # primary / diffuse / AO
+    sc["methods"][0]["paired"]["peer"] = "other"  # pairs with another peer: the reference's own row
+    md = report.summary_markdown({"threads": [1, 2], "methods": ["binned"], "scenes": [sc]})
+    cells = [c.strip() for c in [ln for ln in md.splitlines() if "binned" in ln][0].strip("|").split("|")]
+    assert cells[1] == "2.00" and cells[3:6] == ["0.50", "0.50", "0.50"]

@@ -80,11 +80,23 @@ def _geomean(xs) -> float:
 SUMMARY_COLUMNS = (("primary", "closest"), ("diffuse", "closest"), ("ao", "any"))
 
 
+def _pace(row: dict, reference: str):
+    """The reference peer's build time and rates timed alternately with ``row`` (``bench/suite.py``,
+    ``"paired"``), shaped as a peer row (its ``primary`` ``closest_packet`` rate is that of its
+    single rays timed beside our packets); None for a row without them (older runs, peers)."""
+    p = row.get("paired")
+    if not p or p.get("peer") != reference:
+        return None
+    return {"build_seconds": p["build_seconds"], "traces": p["traces"]}
+
+
 def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) -> str:
     """Geometric means over the scenes of a run, each method and peer against ``reference`` measured in
     the same run at the largest thread count: build time ratio (all scenes and scenes over ``big``
     triangles), ray-throughput ratios for :data:`SUMMARY_COLUMNS`, and primary rays traced in packets
-    (``packets=True``) against the reference's single rays ("-" for a row without them)."""
+    (``packets=True``) against the reference's single rays ("-" for a row without them). A method's
+    row is compared with the reference's timings taken alternately with its own (``"paired"``)
+    where the run has them, else with the reference's own row."""
     t = max(data["threads"])
     acc: dict[str, dict[str, list]] = {}
     for sc in data["scenes"]:
@@ -97,15 +109,18 @@ def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) 
                 continue
             a = acc.setdefault(name, {"build": [], "big": [], "packets": [],
                                       **{f"{s}/{k}": [] for s, k in SUMMARY_COLUMNS}})
+            paired = _pace(r, reference)
+            pace = paired or ref
             # ours: the build plus the traceable structure, as Embree's commit includes it
-            ratio = r.get("ready_seconds", r["build_seconds"]) / ref["build_seconds"]
+            ratio = r.get("ready_seconds", r["build_seconds"]) / pace["build_seconds"]
             a["build"].append(ratio)
             if sc["triangles"] > big:
                 a["big"].append(ratio)
             for s, k in SUMMARY_COLUMNS:
-                a[f"{s}/{k}"].append(_rate(r, s, k) / _rate(ref, s, k))
+                a[f"{s}/{k}"].append(_rate(r, s, k) / _rate(pace, s, k))
             if "closest_packet_rays_per_s" in r["traces"]["primary"]:  # ours with packets, against single rays
-                a["packets"].append(_rate(r, "primary", "closest_packet") / _rate(ref, "primary", "closest"))
+                a["packets"].append(_rate(r, "primary", "closest_packet")
+                                    / _rate(pace, "primary", "closest_packet" if paired else "closest"))
     head = ["builder", f"build + structure / {reference}", f"build + structure / {reference} (> {big // 1000}K triangles)"] + [
         f"{s} {k} rays/s / {reference}" for s, k in SUMMARY_COLUMNS] + [f"primary closest, packets / {reference}"]
     out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]

@@ -19,6 +19,11 @@ Per scene:
   resident set above the resident set before the build, plus what Python's allocators saw.
 * **Peers** (``bench/peers.py``) built and traced on the same rays with the same thread counts;
   skipped peers are listed with the reason.
+* **Paired timings**: the first peer that builds (the *pace*) is also built and traced alternately
+  with every method, one round of each at a time (``_paired_times``), and its numbers from those
+  rounds are kept in the method's row under ``"paired"``. The summary's ratios use them, so that
+  a change of the machine's load between the peer's own measurement and ours (these machines are
+  shared) falls on both sides of a ratio.
 
 Results are returned as a dict (written as JSON with the machine's description), printed as a
 table, and drawn as PNG plots (matplotlib, when installed).
@@ -107,6 +112,20 @@ def _median_time(fn, repeats: int) -> float:
     return float(np.median(ts))
 
 
+def _paired_times(fn, peer_fn, repeats: int) -> tuple[float, float]:
+    """Medians of ``repeats`` timings of ``fn`` and of ``peer_fn`` taken alternately, one of each
+    per round, so that a change in the machine's load between them falls on both."""
+    ts, tp = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        peer_fn()
+        tp.append(time.perf_counter() - t0)
+    return float(np.median(ts)), float(np.median(tp))
+
+
 def compare_hits(t_a, f_a, t_b, f_b, diag: float) -> dict:
     """Disagreements between two tracers on the same rays: ``hit_miss`` (one hits, the other not),
     ``distance`` (both hit, |dt| > 1e-4 of the scene diagonal), ``face`` (another face at the same t:
@@ -120,8 +139,11 @@ def compare_hits(t_a, f_a, t_b, f_b, diag: float) -> dict:
             "face": float((both & ~far & (f_a != f_b)).sum() / n)}
 
 
-def _trace_ours(bvh, rays, threads, repeats):
+def _trace_ours(bvh, rays, threads, repeats, pace=None):
+    """Our traces of every ray set. With ``pace`` (a built peer), each timing alternates with the
+    same query of that peer (``_paired_times``); the peer's rates go under ``"paired"``."""
     out = {}
+    paired = {}
     for name in RAY_SETS:
         o, d, tmax = rays[name]
         hits = bvh.intersect(o, d, t_max=tmax, n_threads=threads)
@@ -131,15 +153,22 @@ def _trace_ours(bvh, rays, threads, repeats):
             st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=any_hit, n_threads=threads)
             work[f"{kind}_node_visits"] = st["mean_node_visits"]
             work[f"{kind}_triangle_tests"] = st["mean_triangle_tests"]
-        out[name] = {"closest_rays_per_s": len(o) / _median_time(
-                         lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads), repeats),
-                     "any_rays_per_s": len(o) / _median_time(
-                         lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads), repeats),
-                     **work, "_hits": (hits.t, hits.face), "_occ": occ}
+        queries = {"closest": (lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads),
+                               lambda: pace.intersect(o, d, threads=threads)),
+                   "any": (lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads),
+                           lambda: pace.occluded(o, d, tmax, threads=threads))}
         if name == "primary":  # camera rays in row order: the packet tracer's case
-            out[name]["closest_packet_rays_per_s"] = len(o) / _median_time(
-                lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads, packets=True), repeats)
-    return out
+            queries["closest_packet"] = (lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads, packets=True),
+                                         queries["closest"][1])
+        out[name] = {**work, "_hits": (hits.t, hits.face), "_occ": occ}
+        for kind, (ours, theirs) in queries.items():
+            if pace is None:
+                out[name][f"{kind}_rays_per_s"] = len(o) / _median_time(ours, repeats)
+            else:
+                a, b = _paired_times(ours, theirs, repeats)
+                out[name][f"{kind}_rays_per_s"] = len(o) / a
+                paired.setdefault(name, {})[f"{kind}_rays_per_s"] = len(o) / b
+    return out, paired
 
 
 def _trace_peer(peer, rays, threads, repeats):
@@ -193,6 +222,7 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
     log(f"{scene['scene']}: {mesh.n_triangles:,} triangles; camera {rays['view']['kind']}; rays: "
         + ", ".join(f"{k} {v:,}" for k, v in scene["rays"].items()))
     reference = None  # (name, traces) the others are compared with
+    pace = None  # (name, peer): the first peer that built, timed alternately with every method
     for name in peers:
         cls = PEERS.get(name)
         if cls is None:
@@ -217,6 +247,8 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
                     row["mismatch"] = {k: compare_hits(*tr[k]["_hits"], *reference[1][k]["_hits"], diag)
                                        for k in RAY_SETS}
                 scene["peers"].append(row)
+            if pace is None:
+                pace = (name, peer)
                 log(f"  {name:>10} t={t} build {b * 1e3:8.1f} ms  " + "  ".join(
                     f"{k} {row['traces'][k]['closest_rays_per_s'] / 1e6:6.2f}/{row['traces'][k]['any_rays_per_s'] / 1e6:6.2f}"
                     for k in RAY_SETS) + " Mrays/s (closest/any)")
@@ -228,17 +260,22 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
     for m in methods:
         for t in threads:
             build(mesh, method=m, n_threads=t)  # warm-up (JIT compilation excluded)
-            builds = [build(mesh, method=m, n_threads=t) for _ in range(repeats)]
-            # the traceable structure (collapse, node records, leaf blocks) is part of what Embree's
-            # commit does: timed per build, at the build's thread count
-            with thread_limit(t):
-                prep = [sum(b.prepare().values()) for b in builds]
+            # each build, then its traceable structure (collapse, node records, leaf blocks: part
+            # of what Embree's commit does, timed at the build's thread count), then a build of
+            # the pace peer in the same round
+            builds, prep, pace_builds = [], [], []
+            for _ in range(repeats):
+                builds.append(build(mesh, method=m, n_threads=t))
+                with thread_limit(t):
+                    prep.append(sum(builds[-1].prepare().values()))
+                if pace is not None:
+                    pace_builds.append(pace[1].build(mesh.vertices, mesh.faces))
             bvh = builds[-1]
             st = bvh.stats()
             phases = {k: float(np.median([b.phases.get(k, 0.0) for b in builds])) for k in bvh.phases}
             phases.update({k: float(np.median([b.trace_phases.get(k, 0.0) for b in builds]))
                            for k in bvh.trace_phases})
-            tr = _trace_ours(bvh, rays, t, trace_repeats)
+            tr, pace_tr = _trace_ours(bvh, rays, t, trace_repeats, pace[1] if pace else None)
             row = {"method": m, "threads": t, "build_seconds": float(np.median([b.build_seconds for b in builds])),
                    "build_seconds_all": [b.build_seconds for b in builds], "prepare_seconds": float(np.median(prep)),
                    "ready_seconds": float(np.median([b.build_seconds + p for b, p in zip(builds, prep)])),
@@ -246,6 +283,8 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
                    "sah": st["sah"], "references": st["references"], "references_per_triangle": st["references_per_triangle"],
                    "nodes": st["nodes"], "depth": st["depth"], "bytes": st["bytes"], "builder": st["builder"],
                    "traces": {k: _public(v) for k, v in tr.items()}}
+            if pace is not None:
+                row["paired"] = {"peer": pace[0], "build_seconds": float(np.median(pace_builds)), "traces": pace_tr}
             if reference is None:
                 reference = (m, tr)
             else:
