@@ -31,7 +31,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, kernel, parallel_kernel
-from ..kernels.simd import (ctz, le_mask, load8f, select_gt, splat8f, store8f, vmax, vmin, vmul, vsub)
+from ..kernels.simd import (ctz, le_mask, load8f, splat8f, store8f, vmax, vmin, vmul, vsub)
 from .triangle import F0, pick, ray_setup
 from .vector import DOWN, F32_INF, UP, closest_one, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
 from .wide import MARGIN, widen
@@ -105,7 +105,7 @@ def packet_node_test8(nodes, base, o_near, o_far, pb, t_lo, t_hi, dist):
         far = load8f(nodes, base + o_far[a])
         t0 = vmax(_corner_min(vsub(near, omax), vsub(near, omin), i0, i1), t0)
         t1 = vmin(_corner_max(vsub(far, omax), vsub(far, omin), i0, i1), t1)
-    t1 = select_gt(t1, splat8f(F0), vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))
+    t1 = vmax(vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))  # widened: x UP above 0, x DOWN below
     t1 = vmin(t1, splat8f(t_hi))
     store8f(dist, 0, t0)
     return le_mask(t0, t1)
@@ -128,7 +128,7 @@ def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_
         inv = load8f(rays, (3 + a) * 64 + k)
         t0 = vmax(vmul(vsub(near, o), inv), t0)
         t1 = vmin(vmul(vsub(far, o), inv), t1)
-    t1 = select_gt(t1, splat8f(F0), vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))
+    t1 = vmax(vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))  # widened: x UP above 0, x DOWN below
     t1 = vmin(t1, load8f(rays, 7 * 64 + k))
     m = le_mask(t0, t1)
     left = n_rays - k
