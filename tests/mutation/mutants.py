@@ -85,9 +85,14 @@ MUTANTS = [
            (("            if ts < best_t or best_f < 0 or (ts == best_t and f < best_f):\n                best_t, best_f, best_u, best_v = ts, f, vget",
              "            if ts < best_t or best_f < 0 or (ts == best_t and f > best_f):\n                best_t, best_f, best_u, best_v = ts, f, vget"),),
            why="stacked coplanar faces: another face than brute force's"),
+    Mutant("SIMD early-out ignores edge lanes", "traversal/vector.py",
+           (("        if (zero | inside) == 0:  # no lane within or on its edges: no hit",
+             "        if inside == 0:  # no lane within or on its edges: no hit"),),
+           why="a block whose only candidates have an edge function exactly 0 is skipped: rays through edges "
+               "and vertices lose their hits"),
     Mutant("SIMD padding lanes tested", "traversal/vector.py",
-           (("        valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1\n        # tested",
-             "        valid = np.int64(15)\n        # tested"),),
+           (("        valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1\n        u, v, w, za, zb, zc, zero, inside = block_edges(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, valid)\n        if (zero | inside) == 0:  # no lane within or on its edges: no hit",
+             "        valid = np.int64(15)\n        u, v, w, za, zb, zc, zero, inside = block_edges(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, valid)\n        if (zero | inside) == 0:  # no lane within or on its edges: no hit"),),
            why="equivalent (measured: survived 295 tests): a padding lane holds a point triangle at the origin, "
                "whose edge functions are exactly 0 for every ray, so it goes to the float64 test as a special lane "
                "and is rejected there (determinant 0); the mask only saves that detour, and the work counts "

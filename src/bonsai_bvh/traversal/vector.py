@@ -17,11 +17,13 @@ bit: the same float32 operations in the same order, lane by lane, and the same r
   two are ordered by one compare; more are sorted by entry distance (insertion into a small
   array). Closest hit visits the nearest next and pushes the rest far to near (popped entries
   farther than the best hit so far are skipped); any hit visits the farthest next.
-* **Leaf blocks** (``block_closest`` / ``block_any``): the watertight test of
+* **Leaf blocks** (``leaf_closest`` / ``leaf_any``): the watertight test of
   ``traversal/triangle.py`` on four triangles at once (the permuted rows ``kx, ky, kz`` chosen
-  once per ray). Lanes that need more than float32 (an edge function exactly 0, a ``t`` near zero
-  or not finite) are handed to the scalar ``watertight9``, which decides them as it always does.
-  Among hits the smallest ``t`` wins, ties to the smallest face id.
+  once per ray), in two halves: the edge functions (``block_edges``), and only when a lane lies
+  within or on its edges the depths, with their division (``block_depth``), as Embree leaves a
+  block once no lane is inside. Lanes that need more than float32 (an edge function exactly 0, a
+  ``t`` near zero or not finite) are handed to the scalar ``watertight9``, which decides them as
+  it always does. Among hits the smallest ``t`` wins, ties to the smallest face id.
 
 ``closest_batch`` / ``any_batch`` run the per-ray functions over ``prange`` blocks of rays with
 per-block stacks, as the scalar drivers do; ``traversal/__init__.py`` chooses between them.
@@ -91,13 +93,14 @@ def node_test(width, nodes, base, rows, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist
 
 # ---------------------------------------------------------------- leaf blocks
 @inline
-def block_lanes(blocks, base, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid):
-    """The vector watertight test of the 4 triangles of the block at ``blocks.flat[base:]``.
+def block_edges(blocks, base, rk, okx, oky, okz, sx, sy, sz, valid):
+    """The first half of the vector watertight test of the 4 triangles of the block at
+    ``blocks.flat[base:]``: the sheared edge functions.
 
     ``rk`` holds the row offsets of the permuted coordinates ``kx, ky, kz`` of the three vertices
-    (9 entries), ``okx, oky, okz`` the origin's permuted coordinates. Returns ``(hit, special, t,
-    u, v)``: the bit masks of the lanes hit in ``[t_min, t_max]`` and of the lanes the scalar test
-    must decide, and the lanes' ``t, u, v`` (meaningful where ``hit``)."""
+    (9 entries), ``okx, oky, okz`` the origin's permuted coordinates. Returns ``(u, v, w, za, zb,
+    zc, zero, inside)``: the edge functions, the vertices' scaled depths, and the bit masks of the
+    lanes with an edge function exactly 0 and of those strictly inside their three edges."""
     ox4, oy4, oz4 = splat4f(okx), splat4f(oky), splat4f(okz)
     sx4, sy4, sz4 = splat4f(sx), splat4f(sy), splat4f(sz)
     akx = vsub(load4f(blocks, base + rk[0]), ox4)
@@ -119,13 +122,18 @@ def block_lanes(blocks, base, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid
     v = vsub(vmul(a_x, c_y), vmul(a_y, c_x))
     w = vsub(vmul(b_x, a_y), vmul(b_y, a_x))
     zero4 = splat4f(F0)
-    za = vmul(sz4, akz)
-    zb = vmul(sz4, bkz)
-    zc = vmul(sz4, ckz)
     zero = (eq_mask(u, zero4) | eq_mask(v, zero4) | eq_mask(w, zero4)) & valid
     neg = lt_mask(u, zero4) | lt_mask(v, zero4) | lt_mask(w, zero4)
     pos = gt_mask(u, zero4) | gt_mask(v, zero4) | gt_mask(w, zero4)
     inside = valid & ~zero & ~(neg & pos)
+    return u, v, w, vmul(sz4, akz), vmul(sz4, bkz), vmul(sz4, ckz), zero, inside
+
+
+@inline
+def block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max):
+    """The second half (``block_edges`` gives its arguments): the hit distances. Returns ``(hit,
+    special, t, u, v)``: the bit masks of the lanes hit in ``[t_min, t_max]`` and of the lanes the
+    scalar test must decide, and the lanes' ``t, u, v`` (meaningful where ``hit``)."""
     det = vadd(vadd(u, v), w)
     rcp = vdiv(splat4f(F1), det)
     t = vmul(vadd(vadd(vmul(u, za), vmul(v, zb)), vmul(w, zc)), rcp)
@@ -175,9 +183,12 @@ def leaf_closest(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, 
     for blk in range(first, first + (cnt + 3) // 4):
         left = cnt - 4 * (blk - first)
         valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1
+        u, v, w, za, zb, zc, zero, inside = block_edges(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, valid)
+        if (zero | inside) == 0:  # no lane within or on its edges: no hit, the depths are not needed
+            continue
         # tested against the ray's own interval, not the best hit so far, so that each (ray,
         # triangle) pair gives the same answer whatever the visiting order
-        ok, special, t, u, v = block_lanes(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid)
+        ok, special, t, u, v = block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max)
         while special != 0:
             lane = ctz(special)
             special &= special - 1
@@ -204,7 +215,10 @@ def leaf_any(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, 
     for blk in range(first, first + (cnt + 3) // 4):
         left = cnt - 4 * (blk - first)
         valid = np.int64(15) if left >= 4 else (np.int64(1) << left) - 1
-        ok, special, t, u, v = block_lanes(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, t_min, t_max, valid)
+        u, v, w, za, zb, zc, zero, inside = block_edges(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, valid)
+        if (zero | inside) == 0:  # no lane within or on its edges
+            continue
+        ok, special, t, u, v = block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max)
         lowest = ctz(ok) if ok != 0 else 4
         while special != 0:  # special lanes below the first plain hit, in lane order
             lane = ctz(special)
