@@ -288,3 +288,39 @@ def test_candidate_planes_in_parallel_decide_as_one_group_at_a_time(mode):
                 assert st.any()
                 np.testing.assert_array_equal(flags[b:b + m][st], one_flags[b:b + m][st])
         assert (out[:, 0] == 1).any(), "the test should see splits"
+
+
+def test_split_pieces_beyond_the_planned_room_raise():
+    """A SPLIT whose flags ask for more pieces than the room its decision planned (a builder bug)
+    raises instead of writing into the rows of the next group or past the arrays."""
+    from bonsai_bvh.builders.common import References
+    from bonsai_bvh.builders.split_partition import SPLIT, apply_group, apply_group_out
+    from bonsai_bvh.kernels.aabb import face_references
+
+    v, f = mixed_mesh(seed=11)
+    refs = References(*face_references(v, f))
+    n = len(refs.face)
+    axis = 0
+    plane2 = np.float32(refs.lower[:, 0].min() + refs.upper[:, 0].max())  # twice the middle
+    p = plane2 * np.float32(0.5)
+    st = (refs.lower[:, axis] < p) & (p < refs.upper[:, axis])
+    assert st.sum() > 4
+    flags = st.astype(np.uint8)
+    children = np.zeros((2, 3), np.int64)
+    cb = np.empty((2, 6), np.float32)
+    room = 2  # far fewer rows behind the group than straddlers flagged
+    lo = np.zeros((n + room + 8, 3), np.float32)
+    hi = np.zeros_like(lo)
+    fc = np.full(n + room + 8, -1, np.int32)
+    lo[:n], hi[:n], fc[:n] = refs.lower, refs.upper, refs.face
+    with pytest.raises(RuntimeError, match="more split pieces than the room"):
+        apply_group(lo, hi, fc, v, f, 0, n, n + room, SPLIT, axis, plane2, flags, children, cb)
+    assert (fc[n + room:] == -1).all()  # nothing written past the group's slice
+    # the right set written to a new segment that is too small
+    lo[:n], hi[:n], fc[:n] = refs.lower, refs.upper, refs.face
+    d_lo = np.zeros((8 + 4, 3), np.float32)
+    d_hi = np.zeros_like(d_lo)
+    d_fc = np.full(8 + 4, -1, np.int32)
+    with pytest.raises(RuntimeError, match="than the room planned"):
+        apply_group_out(lo, hi, fc, v, f, 0, n, n, axis, plane2, flags, d_lo, d_hi, d_fc, 0, 8, children, cb)
+    assert (d_fc[8:] == -1).all()

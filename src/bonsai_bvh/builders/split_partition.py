@@ -501,12 +501,14 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
 
 
 @kernel
-def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q_lower, q_upper, q_face, q):
+def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q_lower, q_upper, q_face, q, q_end):
     """Split straddler ``r`` of a splitting group; returns ``(goes_left, q)``.
 
     With parts on both sides the row becomes its part below the plane (it goes left) and its part
     above is written to row ``q`` of the ``q_*`` arrays (behind the group, or the right set's new
-    segment), ``q`` advancing; with one part the row takes that part's box and goes to its side."""
+    segment), ``q`` advancing; with one part the row takes that part's box and goes to its side.
+    Raises if row ``q`` lies at or past ``q_end``, the end of the room planned for the pieces (a
+    decision whose flags and split count disagree: a bug, never a write into the next group)."""
     lok, rok = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], pieces)
     s = 0 if lok else 1
     if lok or rok:
@@ -514,6 +516,8 @@ def _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, q_lower,
             lower[r, k] = pieces[s, k]
             upper[r, k] = pieces[s, 3 + k]
     if lok and rok:
+        if q >= q_end:
+            raise RuntimeError("split partition: more split pieces than the room planned for them")
         for k in range(3):
             q_lower[q, k] = pieces[1, k]
             q_upper[q, k] = pieces[1, 3 + k]
@@ -552,7 +556,8 @@ def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, pl
         while True:
             while i <= j:
                 if lower[i, axis] < p < upper[i, axis] and flags[i] == 1:
-                    left, q = _split_row(lower, upper, face, vertices, faces, i, axis, p, pieces, lower, upper, face, q)
+                    left, q = _split_row(lower, upper, face, vertices, faces, i, axis, p, pieces, lower, upper, face, q,
+                                         b + cap)
                 else:
                     left = lower[i, axis] + upper[i, axis] < plane2
                 if not left:
@@ -560,7 +565,8 @@ def apply_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, pl
                 i += 1
             while j > i:
                 if lower[j, axis] < p < upper[j, axis] and flags[j] == 1:
-                    left, q = _split_row(lower, upper, face, vertices, faces, j, axis, p, pieces, lower, upper, face, q)
+                    left, q = _split_row(lower, upper, face, vertices, faces, j, axis, p, pieces, lower, upper, face, q,
+                                         b + cap)
                 else:
                     left = lower[j, axis] + upper[j, axis] < plane2
                 if left:
@@ -603,7 +609,8 @@ def apply_group_out(lower, upper, face, vertices, faces, b, n, cap, axis, plane2
     q = d
     for r in range(b, b + n):
         if lower[r, axis] < p < upper[r, axis] and flags[r] == 1:
-            left, q = _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, d_lower, d_upper, d_face, q)
+            left, q = _split_row(lower, upper, face, vertices, faces, r, axis, p, pieces, d_lower, d_upper, d_face, q,
+                                 d + d_cap)
         else:
             left = lower[r, axis] + upper[r, axis] < plane2
         if left:
@@ -611,6 +618,8 @@ def apply_group_out(lower, upper, face, vertices, faces, b, n, cap, axis, plane2
                 _copy_row(lower, upper, face, r, lower, upper, face, w)
             w += 1
         else:
+            if q >= d + d_cap:
+                raise RuntimeError("split partition: a right set larger than the room planned for it")
             _copy_row(lower, upper, face, r, d_lower, d_upper, d_face, q)
             q += 1
     centroid_bounds(lower, upper, b, w, children_cb[0])
