@@ -82,12 +82,11 @@ SUMMARY_COLUMNS = (("primary", "closest"), ("diffuse", "closest"), ("ao", "any")
 
 def _pace(row: dict, reference: str):
     """The reference peer's build time and rates timed alternately with ``row`` (``bench/suite.py``,
-    ``"paired"``), shaped as a peer row (its ``primary`` ``closest_packet`` rate is that of its
-    single rays timed beside our packets); None for a row without them (older runs, peers)."""
+    ``"paired"``: ``build_seconds`` and ``traces`` as in a peer row, its ``primary``
+    ``closest_packet`` rate that of its single rays timed beside our packets); None for a row
+    without them (older runs, peers) or paired with another peer."""
     p = row.get("paired")
-    if not p or p.get("peer") != reference:
-        return None
-    return {"build_seconds": p["build_seconds"], "traces": p["traces"]}
+    return p if p and p.get("peer") == reference else None
 
 
 def summary_markdown(data: dict, reference: str = "embree", big: int = 200_000) -> str:

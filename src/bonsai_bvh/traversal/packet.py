@@ -13,7 +13,7 @@ lane), and those that enter it run the single-ray leaf test (``vector.leaf_close
 keeps its own interval and best hit; the packet culls an entry only when it lies beyond every
 ray's best hit. The hits are therefore those of the single-ray tracer, bit for bit.
 
-An incoherent packet is traced ray by ray (``vector.closest_one``), and so are the ``RETRY``
+An incoherent packet is traced ray by ray (``vector.closest_rays``), and so are the ``RETRY``
 packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
 average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
 packets. Measured interleaved against embreex (bonsais, width 8, 2 threads, 512 x 512 primary
@@ -33,7 +33,7 @@ from numba import prange
 from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.simd import (ctz, le_mask, load8f, splat8f, store8f, vmax, vmin, vmul, vsub)
 from .triangle import F0, pick, ray_setup
-from .vector import DOWN, F32_INF, UP, closest_one, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
+from .vector import DOWN, F32_INF, UP, closest_rays, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
 from .wide import MARGIN, widen
 
 PACKET = 32
@@ -295,13 +295,14 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
                   out_stats):
     """Closest hits of every ray: ``prange`` over blocks of ``block`` rays (the scratch allocated
     once per block), each block's packets of ``PACKET`` consecutive rays traced as a packet when
-    :func:`coherent`, else ray by ray (``vector.closest_one``). The signature is
+    :func:`coherent`, else ray by ray (``vector.closest_rays``). The signature is
     ``vector.closest_batch``'s (``out_stats`` unused: no work counts)."""
     n = org.shape[0]
     n_packets = (n + PACKET - 1) // PACKET
     per = max(1, 4 * block // PACKET)  # packets per prange iteration: 4 blocks, so that the choice carries
     for g in prange((n_packets + per - 1) // per):
-        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
+        scratch = ray_scratch(n_stack)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
         st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)
         wait = 0  # packets to trace ray by ray before the next try as a packet
         for p in range(g * per, min(n_packets, (g + 1) * per)):
@@ -315,11 +316,5 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
                     wait = RETRY
                 continue
             wait = max(0, wait - 1)
-            for i in range(b, e):
-                t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
-                                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
-                                                   st_cnt, st_t, dist, hd, hc, hn, hs, rk)
-                out_t[i] = t
-                out_face[i] = f
-                out_u[i] = u
-                out_v[i] = v
+            closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, b, e, scratch, out_t, out_face, out_u, out_v,
+                         out_stats)

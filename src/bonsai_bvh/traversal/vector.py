@@ -38,7 +38,7 @@ from ..kernels.jit import inline, parallel_kernel
 from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, prefetch,
                             splat4f, splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
 from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup, watertight9
-from .wide import MARGIN, ROBUST, widen
+from .wide import MARGIN, ROBUST, store_any, store_hit, widen
 
 F32_INF = np.float32(np.inf)
 UP = np.float32(1.0) + ROBUST
@@ -421,32 +421,21 @@ def closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, lo, hi, scratch,
                  out_stats):
     """Closest hits of rays ``lo:hi`` with one worker's ``scratch`` (``ray_scratch``)."""
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
-    keep = out_stats.shape[0] > 0
     for i in range(lo, hi):
         t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
                                            dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
                                            hd, hc, hn, hs, rk)
-        out_t[i] = t
-        out_face[i] = f
-        out_u[i] = u
-        out_v[i] = v
-        if keep:
-            out_stats[i, 0] = vis
-            out_stats[i, 1] = tst
+        store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
 
 
 @inline
 def any_rays(nodes, blocks, width, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats):
     """Any-hit of rays ``lo:hi`` with one worker's ``scratch`` (``ray_scratch``)."""
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
-    keep = out_stats.shape[0] > 0
     for i in range(lo, hi):
         h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
                               dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, rk)
-        out_hit[i] = h
-        if keep:
-            out_stats[i, 0] = vis
-            out_stats[i, 1] = tst
+        store_any(i, h, vis, tst, out_hit, out_stats)
 
 
 # The drivers call the per-ray loop with the width as a literal, once per width, so that each copy

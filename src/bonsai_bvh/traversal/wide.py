@@ -210,6 +210,28 @@ def any_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, st_
     return False, visits, tests
 
 
+@inline
+def store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats):
+    """Ray ``i``'s closest hit into the output arrays, and its work counts where ``out_stats`` has
+    rows (``(0, 2)`` skips them)."""
+    out_t[i] = t
+    out_face[i] = f
+    out_u[i] = u
+    out_v[i] = v
+    if out_stats.shape[0] > 0:
+        out_stats[i, 0] = vis
+        out_stats[i, 1] = tst
+
+
+@inline
+def store_any(i, h, vis, tst, out_hit, out_stats):
+    """Ray ``i``'s any-hit answer and work counts (see ``store_hit``)."""
+    out_hit[i] = h
+    if out_stats.shape[0] > 0:
+        out_stats[i, 0] = vis
+        out_stats[i, 1] = tst
+
+
 @parallel_kernel
 def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, n_stack, block,
                   out_t, out_face, out_u, out_v, out_stats):
@@ -217,7 +239,6 @@ def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
     ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    keep = out_stats.shape[0] > 0
     for bi in prange(n_blocks):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
@@ -231,13 +252,7 @@ def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
             t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
                                                org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
                                                t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0, e1)
-            out_t[i] = t
-            out_face[i] = f
-            out_u[i] = u
-            out_v[i] = v
-            if keep:
-                out_stats[i, 0] = vis
-                out_stats[i, 1] = tst
+            store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
 
 
 @parallel_kernel
@@ -245,7 +260,6 @@ def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block
     """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    keep = out_stats.shape[0] > 0
     for bi in prange(n_blocks):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
@@ -258,7 +272,4 @@ def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block
             h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt,
                                   hit_d, hit_c, hit_n, e0, e1)
-            out_hit[i] = h
-            if keep:
-                out_stats[i, 0] = vis
-                out_stats[i, 1] = tst
+            store_any(i, h, vis, tst, out_hit, out_stats)
