@@ -82,22 +82,24 @@ def _build(spec, opts, vertices, faces, progress, check_finite, workspace) -> BV
     v = np.array(v, dtype=np.float32, order="C", copy=True)
     f = np.array(f, dtype=np.int32, order="C", copy=True)
     progress = progress or no_progress
+    kept = workspace is not None  # a Builder's workspace outlives the build
+    if not kept:  # a throw-away one: its buffers go back to the pool (layouts/memory.py) with it
+        from .builders.workspace import Workspace
+
+        workspace = Workspace()
     faults0 = _page_faults()
     with thread_limit(opts.n_threads):
         t0 = time.perf_counter()
         timer = PhaseTimer(progress)
         with timer.phase("references"):
-            if workspace is None:
-                refs = References(*face_references(v, f))
-            else:
-                n = f.shape[0]
-                refs = References(workspace.take("refs.lower", (n, 3)), workspace.take("refs.upper", (n, 3)),
-                                  workspace.take("refs.face", n, np.int32))
-                face_references(v, f, out=refs)
+            n = f.shape[0]
+            refs = References(workspace.take("refs.lower", (n, 3)), workspace.take("refs.upper", (n, 3)),
+                              workspace.take("refs.face", n, np.int32))
+            face_references(v, f, out=refs)
         result = spec.fn(refs, Geometry(v, f), opts, progress, workspace=workspace)
         with timer.phase("compact"):
             nodes, leaf_refs, depth = compact(result.pool, result.root, *result.refs, head=result.head)
-            if workspace is not None:  # nothing the BVH holds may live in the workspace
+            if kept:  # nothing the BVH holds may live in a workspace that is used again
                 leaf_refs = tuple(np.array(a, copy=True) if workspace.owns(a) else a for a in leaf_refs)
         seconds = time.perf_counter() - t0
     faults1 = _page_faults()
@@ -105,7 +107,7 @@ def _build(spec, opts, vertices, faces, progress, check_finite, workspace) -> BV
     stats = dict(result.stats)
     if faults0 is not None:
         stats["page_faults"] = faults1 - faults0
-    if workspace is not None:
+    if kept:
         stats["workspace_bytes"] = workspace.nbytes
     return BVH(v, f, nodes, leaf_refs[0], leaf_refs[1], leaf_refs[2], depth, spec.name, opts.as_dict(),
                seconds, phases, stats)

@@ -236,4 +236,13 @@ MUTANTS = [
     Mutant("leaf-range check off by one", "serialize.py",
            (("(fi + count.astype(np.int64) > r)", "(fi + count.astype(np.int64) > r + 1)"),),
            tests=["tests/test_serialize.py"], why="a file whose last leaf reads one reference past the end loads"),
+    Mutant("memory pool reuses a buffer still in use", "layouts/memory.py",
+           (("return sys.getrefcount(_buffers[i][0]) == 2", "return sys.getrefcount(_buffers[i][0]) >= 2"),),
+           tests=["tests/test_memory.py"], why="a later build overwrites the arrays of a BVH that is still alive"),
+    Mutant("memory pool hands out an oversized buffer", "layouts/memory.py",
+           (("if n <= size <= 2 * n and", "if n <= size and"),),
+           tests=["tests/test_memory.py"], why="a small array pins a large free buffer"),
+    Mutant("collapse opens the last of equal-area children", "layouts/wide.py",
+           (("if areas[s] > best_a:", "if areas[s] >= best_a:"),),
+           tests=["tests/test_quality_pins.py", "tests/test_vector_tracer.py"], why="another wide tree (ties of equal boxes are common in grids)"),
 ]

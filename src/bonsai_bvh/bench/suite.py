@@ -262,23 +262,26 @@ def bench_scene(path: str, methods, peers, threads, repeats=5, trace_repeats=3, 
             build(mesh, method=m, n_threads=t)  # warm-up (JIT compilation excluded)
             # each build, then its traceable structure (collapse, node records, leaf blocks: part
             # of what Embree's commit does, timed at the build's thread count), then a build of
-            # the pace peer in the same round
+            # the pace peer in the same round. Only the last BVH is kept alive, as a peer's next
+            # build replaces its last scene (our next build may reuse the freed memory:
+            # layouts/memory.py)
             builds, prep, pace_builds = [], [], []
+            bvh = None
             for _ in range(repeats):
-                builds.append(build(mesh, method=m, n_threads=t))
+                bvh = None  # freed before the next build, not after it
+                bvh = build(mesh, method=m, n_threads=t)
                 with thread_limit(t):
-                    prep.append(sum(builds[-1].prepare().values()))
+                    prep.append(sum(bvh.prepare().values()))
+                builds.append((bvh.build_seconds, dict(bvh.phases), dict(bvh.trace_phases)))
                 if pace is not None:
                     pace_builds.append(pace[1].build(mesh.vertices, mesh.faces))
-            bvh = builds[-1]
             st = bvh.stats()
-            phases = {k: float(np.median([b.phases.get(k, 0.0) for b in builds])) for k in bvh.phases}
-            phases.update({k: float(np.median([b.trace_phases.get(k, 0.0) for b in builds]))
-                           for k in bvh.trace_phases})
+            phases = {k: float(np.median([b[1].get(k, 0.0) for b in builds])) for k in bvh.phases}
+            phases.update({k: float(np.median([b[2].get(k, 0.0) for b in builds])) for k in bvh.trace_phases})
             tr, pace_tr = _trace_ours(bvh, rays, t, trace_repeats, pace[1] if pace else None)
-            row = {"method": m, "threads": t, "build_seconds": float(np.median([b.build_seconds for b in builds])),
-                   "build_seconds_all": [b.build_seconds for b in builds], "prepare_seconds": float(np.median(prep)),
-                   "ready_seconds": float(np.median([b.build_seconds + p for b, p in zip(builds, prep)])),
+            row = {"method": m, "threads": t, "build_seconds": float(np.median([b[0] for b in builds])),
+                   "build_seconds_all": [b[0] for b in builds], "prepare_seconds": float(np.median(prep)),
+                   "ready_seconds": float(np.median([b[0] + p for b, p in zip(builds, prep)])),
                    "phases": phases,
                    "sah": st["sah"], "references": st["references"], "references_per_triangle": st["references_per_triangle"],
                    "nodes": st["nodes"], "depth": st["depth"], "bytes": st["bytes"], "builder": st["builder"],

@@ -84,6 +84,7 @@ from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, 
                             rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
 from ..layouts.binary import new_pool
+from ..layouts.memory import aligned_empty
 from ..options import SBVHOptions
 from ..registry import register_builder
 from . import topdown
@@ -874,9 +875,9 @@ def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress, workspac
         if cap_total == n0:
             lower, upper, face = refs  # no room to grow: the build's own arrays
         else:
-            lower = np.empty((cap_total, 3), np.float32)
-            upper = np.empty((cap_total, 3), np.float32)
-            face = np.empty(cap_total, np.int32)
+            lower = aligned_empty((cap_total, 3), np.float32)
+            upper = aligned_empty((cap_total, 3), np.float32)
+            face = aligned_empty(cap_total, np.int32)
             _copy_refs(refs.lower, refs.upper, refs.face, lower, upper, face)
         flags = np.zeros(cap_total, np.uint8)
         pool = new_pool(2 * cap_total - 1, workspace)

@@ -71,6 +71,7 @@ from numba import prange
 from ..kernels.aabb import half_area
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
+from ..layouts.memory import aligned_empty
 from .sbvh import new_spatial_scratch, spatial_bins, spatial_sweep
 from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, midpoint_plane,
                             move_rows_up, partition_plane, rows_box, swap_rows, union_area)
@@ -726,8 +727,10 @@ class _Ledger:
 
 def _segment(rows: int, ledger: _Ledger):
     ledger.alloc(rows * ROW_BYTES)
-    return [np.empty((rows, 3), np.float32), np.empty((rows, 3), np.float32), np.empty(rows, np.int32),
-            np.zeros(rows, np.uint8)]
+    flags = aligned_empty(rows, np.uint8)
+    flags.fill(0)
+    return [aligned_empty((rows, 3), np.float32), aligned_empty((rows, 3), np.float32), aligned_empty(rows, np.int32),
+            flags]
 
 
 def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
@@ -839,9 +842,9 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     else:
         result_bytes = r_total * REF_BYTES
         ledger.alloc(result_bytes)
-        out_lower = np.empty((r_total, 3), np.float32)
-        out_upper = np.empty((r_total, 3), np.float32)
-        out_face = np.empty(r_total, np.int32)
+        out_lower = aligned_empty((r_total, 3), np.float32)
+        out_upper = aligned_empty((r_total, 3), np.float32)
+        out_face = aligned_empty(r_total, np.int32)
         rest = np.ones(len(groups), bool)
     for s in np.unique(groups[rest, 0]):
         idx = np.flatnonzero(rest & (groups[:, 0] == s))

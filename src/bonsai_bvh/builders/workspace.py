@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..layouts.packed import aligned_empty
+from ..layouts.memory import aligned_empty
 
 GROWTH = 1.25
 """A buffer that must grow is made this much larger than asked."""

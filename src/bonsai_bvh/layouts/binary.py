@@ -21,6 +21,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import kernel, parallel_kernel
+from .memory import aligned_empty
 
 
 class BinaryNodes(NamedTuple):
@@ -57,8 +58,10 @@ def new_pool(capacity: int, workspace=None) -> NodePool:
     ``workspace`` (``builders/workspace.py``) when one is given."""
     capacity = max(int(capacity), 1)
     if workspace is None:
-        return NodePool(np.empty((capacity, 3), np.float32), np.empty((capacity, 3), np.float32),
-                        np.empty(capacity, np.int32), np.full(capacity, -1, np.int32))
+        pool = NodePool(aligned_empty((capacity, 3), np.float32), aligned_empty((capacity, 3), np.float32),
+                        aligned_empty(capacity, np.int32), aligned_empty(capacity, np.int32))
+        pool.count.fill(-1)
+        return pool
     pool = NodePool(workspace.take("pool.lower", (capacity, 3)), workspace.take("pool.upper", (capacity, 3)),
                     workspace.take("pool.first", capacity, np.int32), workspace.take("pool.count", capacity, np.int32))
     pool.count.fill(-1)
@@ -218,10 +221,10 @@ def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face, head=None
     h = 0 if head is None else head[0].count.shape[0]
     new, m = _renumber(pool.count, root if head is None else -1, h)
     n = h + m
-    lower = np.empty((n, 3), np.float32)
-    upper = np.empty((n, 3), np.float32)
-    first = np.empty(n, np.int32)
-    count = np.empty(n, np.int32)
+    lower = aligned_empty((n, 3), np.float32)
+    upper = aligned_empty((n, 3), np.float32)
+    first = aligned_empty(n, np.int32)
+    count = aligned_empty(n, np.int32)
     _copy_nodes(pool.lower, pool.upper, pool.first, pool.count, new, lower, upper, first, count)
     if head is not None:
         hp, link = head

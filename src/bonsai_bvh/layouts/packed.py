@@ -21,19 +21,18 @@ it); ``BVH`` makes it on first use and reports the seconds as the ``pack`` phase
 
 from __future__ import annotations
 
-import mmap
 from typing import NamedTuple
 
 import numpy as np
 from numba import prange
 
 from ..kernels.jit import kernel, parallel_kernel
+from .memory import aligned_empty
 
 BLOCK = 4
 """Triangles per leaf block."""
 BLOCK_FLOATS = 10 * BLOCK
 """Floats per leaf block: 9 coordinate rows and one row of face ids."""
-ALIGN = 64
 
 
 class PackedBVH(NamedTuple):
@@ -56,32 +55,6 @@ class PackedBVH(NamedTuple):
     @property
     def nbytes(self) -> int:
         return int(self.nodes.nbytes + self.blocks.nbytes)
-
-
-HUGE_ADVICE_BYTES = 1 << 22
-"""numpy advises the kernel to back allocations of at least this size with transparent huge pages
-(``madvise(MADV_HUGEPAGE)``, numpy >= 1.20 on Linux)."""
-
-
-def aligned_empty(shape, dtype=np.float32, align: int = ALIGN, huge_pages: bool = True) -> np.ndarray:
-    """An uninitialised C-contiguous array whose data starts on an ``align``-byte boundary.
-
-    With ``huge_pages`` it comes from ``np.empty``, whose large allocations numpy asks to be backed
-    by transparent huge pages (fewer page faults and TLB misses where the OS has them free).
-    Without, an array of ``HUGE_ADVICE_BYTES`` or more is an anonymous ``mmap`` (ordinary pages, no
-    advice): under Linux's default ``defrag=madvise`` a fault in an advised region may compact
-    memory first, and on this project's 2-core VM that made the packing of the 2.9M-triangle
-    composite take about 1.1 s instead of 0.16 s, every time after a build had fragmented memory
-    (5 alternated rounds each; the builds themselves were the same with or without the advice).
-    """
-    dtype = np.dtype(dtype)
-    n = int(np.prod(shape)) * dtype.itemsize
-    if huge_pages or n < HUGE_ADVICE_BYTES:
-        raw = np.empty(n + align, np.uint8)
-    else:
-        raw = np.frombuffer(mmap.mmap(-1, n + align), np.uint8)  # the array keeps the mapping alive
-    off = (-raw.ctypes.data) % align
-    return raw[off:off + n].view(dtype).reshape(shape)
 
 
 @kernel
@@ -138,7 +111,7 @@ def pack(wide, vertices: np.ndarray, faces: np.ndarray, ref_face: np.ndarray) ->
     first_block = np.empty(wide.count.shape, np.int32)
     nb = int(_block_offsets(wide.count, first_block))
     w = wide.width
-    # written once and then only read by the tracers: ordinary pages (see aligned_empty)
+    # written once and then only read by the tracers: ordinary pages when new (layouts/memory.py)
     nodes = aligned_empty((wide.count.shape[0], 8 * w), huge_pages=False)
     blocks = aligned_empty((max(nb, 1), BLOCK_FLOATS), huge_pages=False)
     _pack(wide.bounds, wide.child, wide.count, first_block, vertices, faces, ref_face, nodes, blocks)

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..kernels.aabb import half_area
 from ..kernels.jit import kernel
+from .memory import aligned_empty
 
 
 class WideNodes(NamedTuple):
@@ -56,6 +57,7 @@ def _collapse(lower, upper, first, count, width, out_bounds, out_child, out_coun
     stack[0, 2] = 1
     sp = 1
     slots = np.empty(width, np.int64)
+    areas = np.empty(width, np.float64)  # half area of each inner slot, -1 for a leaf slot
     while sp > 0:
         sp -= 1
         b = stack[sp, 0]
@@ -71,22 +73,27 @@ def _collapse(lower, upper, first, count, width, out_bounds, out_child, out_coun
             ns = 2
             slots[0] = first[b]
             slots[1] = first[b] + 1
+            for s in range(2):
+                c = slots[s]
+                areas[s] = -1.0 if count[c] > 0 else half_area(lower[c, 0], lower[c, 1], lower[c, 2],
+                                                                 upper[c, 0], upper[c, 1], upper[c, 2])
             while ns < width:
-                # open the inner child with the largest area
+                # open the inner child with the largest area (the first of equal ones)
                 best = -1
                 best_a = -1.0
                 for s in range(ns):
-                    c = slots[s]
-                    if count[c] == 0:
-                        a = half_area(lower[c, 0], lower[c, 1], lower[c, 2], upper[c, 0], upper[c, 1], upper[c, 2])
-                        if a > best_a:
-                            best_a = a
-                            best = s
+                    if areas[s] > best_a:
+                        best_a = areas[s]
+                        best = s
                 if best < 0:
                     break
                 c = slots[best]
                 slots[best] = first[c]
                 slots[ns] = first[c] + 1
+                for s in (best, ns):
+                    k = slots[s]
+                    areas[s] = -1.0 if count[k] > 0 else half_area(lower[k, 0], lower[k, 1], lower[k, 2],
+                                                                     upper[k, 0], upper[k, 1], upper[k, 2])
                 ns += 1
         for s in range(width):
             if s < ns:
@@ -127,9 +134,9 @@ def collapse(nodes, width: int) -> WideNodes:
         raise ValueError(f"width must be 2, 4 or 8, got {width!r}")
     n_bin = nodes.first.shape[0]
     cap = (n_bin - 1) // 2 + 1  # every wide node opens a distinct binary inner node (or is the root leaf)
-    bounds = np.empty((cap, 6, width), np.float32)
-    child = np.empty((cap, width), np.int32)
-    count = np.empty((cap, width), np.int32)
+    bounds = aligned_empty((cap, 6, width), np.float32)
+    child = aligned_empty((cap, width), np.int32)
+    count = aligned_empty((cap, width), np.int32)
     n_wide, depth = _collapse(nodes.lower, nodes.upper, nodes.first, nodes.count, width, bounds, child, count)
     return WideNodes(np.ascontiguousarray(bounds[:n_wide]), np.ascontiguousarray(child[:n_wide]),
                      np.ascontiguousarray(count[:n_wide]), int(depth))
