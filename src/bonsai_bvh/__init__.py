@@ -14,6 +14,7 @@ from ._version import __version__
 from ._runtime import clear_cache
 from .api import Builder, build, method_options, methods
 from .bvh import BVH
+from .layouts.memory import release as release_memory
 from .mesh import Mesh
 from .traversal import Hits
 from .queries import AllHits, ClosestPoints
@@ -21,7 +22,8 @@ from .scene import Scene, SceneHits
 
 
 __all__ = ["build", "Builder", "methods", "method_options", "BVH", "Hits", "Mesh", "load_mesh", "scenes", "clear_cache",
-           "__version__", "AllHits", "ClosestPoints", "Scene", "SceneHits"]
+           "__version__", "AllHits", "ClosestPoints", "Scene", "SceneHits",
+           "release_memory"]
 
 
 def __getattr__(name):

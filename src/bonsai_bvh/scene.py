@@ -21,13 +21,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numba import prange
 
 from . import _validate
 from ._runtime import thread_limit
 from .kernels.jit import inline, parallel_kernel
+from .kernels.tasks import new_counter, next_task, workers
 from .queries._common import BLOCK, F0, chunks, slab
 from .traversal.triangle import leaf_triangles, ray_setup, watertight
 
@@ -194,7 +194,8 @@ def _scene_batch(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_
     n = org.shape[0]
     width = max(tc.shape[1], oc.shape[1])
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         st_node = np.empty(n_top, np.int32)
         st_cnt = np.empty(n_top, np.int32)
         st_t = np.empty(n_top, np.float32)
@@ -204,16 +205,21 @@ def _scene_batch(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_
         hit_d = np.empty(width, np.float32)
         hit_c = np.empty(width, np.int32)
         hit_n = np.empty(width, np.int32)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            t, f, u, v, k = scene_closest_one(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj, inv,
-                                              org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
-                                              t_min[i], t_max[i], any_hit, st_node, st_cnt, st_t,
-                                              s2_node, s2_cnt, s2_t, hit_d, hit_c, hit_n)
-            out_t[i] = t
-            out_f[i] = f
-            out_u[i] = u
-            out_v[i] = v
-            out_i[i] = k
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                t, f, u, v, k = scene_closest_one(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj,
+                                                  inv,
+                                                  org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                                  t_min[i], t_max[i], any_hit, st_node, st_cnt, st_t,
+                                                  s2_node, s2_cnt, s2_t, hit_d, hit_c, hit_n)
+                out_t[i] = t
+                out_f[i] = f
+                out_u[i] = u
+                out_v[i] = v
+                out_i[i] = k
 
 
 @parallel_kernel
@@ -465,7 +471,7 @@ class Scene:
         out_v = np.empty(n, np.float32)
         out_i = np.empty(n, np.int32)
         tb, tc, tn, tr = self._top
-        with thread_limit(_threads(n_threads)), numba.parallel_chunksize(1):
+        with thread_limit(_threads(n_threads)):
             for b, e in chunks(n):
                 _scene_batch(tb, tc, tn, tr, self._bounds, self._child, self._count, self._tri, self._ref_face,
                              self._root, self.instance_mesh, self._inv, org[b:e], dirs[b:e], tmin[b:e], tmax[b:e],

@@ -245,4 +245,11 @@ MUTANTS = [
     Mutant("collapse opens the last of equal-area children", "layouts/wide.py",
            (("if areas[s] > best_a:", "if areas[s] >= best_a:"),),
            tests=["tests/test_quality_pins.py", "tests/test_vector_tracer.py"], why="another wide tree (ties of equal boxes are common in grids)"),
+    Mutant("task counter not atomic", "kernels/tasks.py",
+           (('return builder.atomic_rmw("add", ptr, val, "monotonic")',
+             'old = builder.load(ptr); builder.store(builder.add(old, val), ptr); return old'),),
+           tests=["tests/test_tasks.py"], why="two workers take the same task, and the count of tasks taken is lost"),
+    Mutant("task counter skips tasks", "kernels/tasks.py",
+           (("i = fetch_add(counter, 1)", "i = fetch_add(counter, 2)"),),
+           tests=["tests/test_tasks.py", "tests/test_builders.py"], why="every other subtree, mini tree or block of rays is never built or traced"),
 ]

@@ -36,6 +36,7 @@ from numba import prange
 
 from ..kernels.aabb import half_area, half_area32
 from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.sah import make_leaf, small_leaf
 from ..options import BinnedOptions
 from ..registry import register_builder
@@ -294,9 +295,15 @@ def binned_subtree(rows, slot, b, e, side, cb, p_lower, p_upper, p_first, p_coun
 @parallel_kernel
 def binned_tasks(rows, tasks, tasks_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf):
     """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``; centroid bounds ``tasks_cb``) in parallel."""
-    for t in prange(tasks.shape[0]):
-        binned_subtree(rows, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3], tasks_cb[t], p_lower, p_upper,
-                       p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf)
+    n_t = tasks.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            binned_subtree(rows, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3], tasks_cb[t], p_lower, p_upper,
+                           p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf)
 
 
 @parallel_kernel
@@ -304,14 +311,20 @@ def binned_level(rows, items, items_cb, p_lower, p_upper, p_first, p_count, n_bi
                  children, children_cb):
     """Split every node of one level in parallel; ``children[2i], children[2i+1]`` receive the
     children of item ``i`` (slot -1 when it became a leaf) and ``children_cb`` their centroid bounds."""
-    for t in prange(items.shape[0]):
-        scratch = new_row_scratch(n_bins)
-        s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
-        m, c = split_node(rows, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
-                          min_leaf, max_leaf, scratch, False)
-        topdown.write_children(children, t, m, c, b, e)
-        children_cb[2 * t] = scratch[4][0]
-        children_cb[2 * t + 1] = scratch[4][1]
+    n_t = items.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            scratch = new_row_scratch(n_bins)
+            s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
+            m, c = split_node(rows, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
+                              min_leaf, max_leaf, scratch, False)
+            topdown.write_children(children, t, m, c, b, e)
+            children_cb[2 * t] = scratch[4][0]
+            children_cb[2 * t + 1] = scratch[4][1]
 
 
 @parallel_kernel
@@ -374,7 +387,7 @@ def binned_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> B
             return children, children_cb
 
         tasks, tasks_cb = topdown.breadth_first(items, items_cb, threshold, split_level)
-    with timer.phase("subtrees"), topdown.dynamic_schedule():
+    with timer.phase("subtrees"):
         binned_tasks(rows, tasks, tasks_cb, *pool, *args)
     with timer.phase("unpack"):
         unpack_rows(rows, lower, upper, face)

@@ -40,6 +40,7 @@ from ..kernels.bins import pack_range, rows_box, rows_centroid_bounds, unpack_ra
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.rows import REF_BYTES, centroid_bounds, midpoint_plane, partition_plane
 from ..kernels.sort import argsort_float32
+from ..kernels.tasks import new_counter, next_task, workers
 from ..layouts.binary import compact, new_pool
 from ..options import BonsaiOptions
 from ..registry import register_builder
@@ -85,17 +86,23 @@ def split_group(lower, upper, face, b, e, cb, t_max, left_cb, right_cb):
 def partition_level(lower, upper, face, items, items_cb, t_max, children, children_cb):
     """Split every group of a level in parallel; ``children[2i], children[2i+1]`` get the halves
     of group ``i`` as ``(b, e)`` rows, or ``(-1, -1)`` twice when group ``i`` is final."""
-    for t in prange(items.shape[0]):
-        b, e = items[t, 0], items[t, 1]
-        m = split_group(lower, upper, face, b, e, items_cb[t], t_max, children_cb[2 * t], children_cb[2 * t + 1])
-        if m < 0:
-            children[2 * t, 0] = -1
-            children[2 * t + 1, 0] = -1
-        else:
-            children[2 * t, 0] = b
-            children[2 * t, 1] = m
-            children[2 * t + 1, 0] = m
-            children[2 * t + 1, 1] = e
+    n_t = items.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            b, e = items[t, 0], items[t, 1]
+            m = split_group(lower, upper, face, b, e, items_cb[t], t_max, children_cb[2 * t], children_cb[2 * t + 1])
+            if m < 0:
+                children[2 * t, 0] = -1
+                children[2 * t + 1, 0] = -1
+            else:
+                children[2 * t, 0] = b
+                children[2 * t, 1] = m
+                children[2 * t + 1, 0] = m
+                children[2 * t + 1, 1] = e
 
 
 def midpoint_groups(lower, upper, face, t_max: int) -> np.ndarray:
@@ -204,14 +211,21 @@ def build_group_binned(lower, upper, face, b, e, p_lower, p_upper, p_first, p_co
 @parallel_kernel
 def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_count, binned, n_bins, ct, ci,
                      min_leaf, max_leaf):
-    """``build_group`` (sweep SAH) or ``build_group_binned`` for every group ``(b, e)`` in parallel."""
-    for g in prange(groups.shape[0]):
-        if binned:
-            build_group_binned(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count,
-                               n_bins, ct, ci, min_leaf, max_leaf)
-        else:
-            build_group(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count, ct, ci,
-                        min_leaf, max_leaf)
+    """``build_group`` (sweep SAH) or ``build_group_binned`` for every group ``(b, e)`` in parallel,
+    each worker taking the next group in the given order (``kernels/tasks.py``)."""
+    n = groups.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n)):
+        while True:
+            g = next_task(counter, n)
+            if g < 0:
+                break
+            if binned:
+                build_group_binned(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first,
+                                   p_count, n_bins, ct, ci, min_leaf, max_leaf)
+            else:
+                build_group(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count,
+                            ct, ci, min_leaf, max_leaf)
 
 
 # ---------------------------------------------------------------- phase C: pruning
@@ -342,7 +356,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
         t = auto_mini_tree_size(cap) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
         with timer.phase("partition"):
             groups = midpoint_groups(lower, upper, face, t)
-    with timer.phase("mini trees"), topdown.dynamic_schedule():
+    with timer.phase("mini trees"):
         pool = new_pool(2 * cap - 1, workspace)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
         build_mini_trees(lower, upper, face, by_size, *pool, opts.mini_trees == "binned", 32, *opts.cost_args())

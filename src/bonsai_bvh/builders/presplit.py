@@ -45,11 +45,11 @@ from numba import prange
 from ..kernels.aabb import half_area, union_box
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..options import BinnedPreOptions
 from ..registry import register_builder
 from .binned import binned_build
 from .common import BuildResult, PhaseTimer, References
-from .topdown import dynamic_schedule
 
 MAX_PIECES = 4096  # Embree's clamp of n_i
 MAX_ROUNDS = 100  # rounds of f *= 0.9 (Embree 2.7: 10, the bonsai branch: 100)
@@ -305,9 +305,15 @@ def presplit_chunk(vertices, faces, lower, upper, face, counts, offsets, b, e, s
 def presplit_all(vertices, faces, lower, upper, face, counts, offsets, bounds, scene_lo, scene_hi,
                  out_lower, out_upper, out_face, made, steps, one_sided):
     """``presplit_chunk`` over the chunks ``[bounds[k], bounds[k + 1])`` in parallel."""
-    for k in prange(bounds.shape[0] - 1):
-        presplit_chunk(vertices, faces, lower, upper, face, counts, offsets, bounds[k], bounds[k + 1], scene_lo,
-                       scene_hi, out_lower, out_upper, out_face, made, steps, one_sided)
+    n_k = bounds.shape[0] - 1
+    counter = new_counter()
+    for _ in prange(workers(n_k)):
+        while True:
+            k = next_task(counter, n_k)
+            if k < 0:
+                break
+            presplit_chunk(vertices, faces, lower, upper, face, counts, offsets, bounds[k], bounds[k + 1], scene_lo,
+                           scene_hi, out_lower, out_upper, out_face, made, steps, one_sided)
 
 
 @parallel_kernel
@@ -355,9 +361,8 @@ def presplit(refs: References, geometry, factor: float, n_chunks: int = 256):
     made = np.empty(n, np.int64)
     steps = np.empty(n, np.int64)
     one_sided = np.empty(n, np.int64)
-    with dynamic_schedule():  # chunks hold about equal piece counts, but steps per piece vary
-        presplit_all(vertices, faces, lower, upper, face, counts, offsets, bounds, scene_lo, scene_hi,
-                     out_lower, out_upper, out_face, made, steps, one_sided)
+    presplit_all(vertices, faces, lower, upper, face, counts, offsets, bounds, scene_lo, scene_hi,
+                 out_lower, out_upper, out_face, made, steps, one_sided)
     produced = int(made.sum())
     if produced < total:
         lo = np.empty((produced, 3), np.float32)

@@ -80,6 +80,7 @@ from numba import prange
 from ..kernels.aabb import half_area, half_area32, union_box
 from ..kernels.clip import clip_box, tri_coords
 from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
@@ -787,9 +788,15 @@ def build_subtree(lower, upper, face, flags, faces, vertices, item, item_cb, p_l
 def build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, p_lower, p_upper, p_first, p_count,
                 n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats):
     """Build the subtrees of ``tasks`` in parallel; ``stats[t]`` receives task ``t``'s counters."""
-    for t in prange(tasks.shape[0]):
-        build_subtree(lower, upper, face, flags, faces, vertices, tasks[t], tasks_cb[t], p_lower, p_upper,
-                      p_first, p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats[t])
+    n_t = tasks.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            build_subtree(lower, upper, face, flags, faces, vertices, tasks[t], tasks_cb[t], p_lower, p_upper,
+                          p_first, p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats[t])
 
 
 @parallel_kernel
@@ -797,18 +804,24 @@ def split_level(lower, upper, face, flags, faces, vertices, items, items_cb, p_l
                 n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, children, children_cb, stats):
     """Split every node of one level of the top of the tree in parallel: ``children[2t], [2t+1]``
     receive item ``t``'s children (slot -1 when it became a leaf), ``stats[t]`` its counters."""
-    for t in prange(items.shape[0]):
-        scratch = new_scratch(n_bins)
-        sscratch = new_spatial_scratch(sb)
-        kids = children[2 * t:2 * t + 2]
-        kids_cb = children_cb[2 * t:2 * t + 2]
-        r = split_node(lower, upper, face, flags, faces, vertices, items[t, 0], items[t, 1], items[t, 2],
-                       items[t, 3], items[t, 4], items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, sb, ct,
-                       ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch, kids, kids_cb, stats[t])
-        if r == LEAF:
-            stats[t, N_STATS] += 1
-            kids[0, 0] = -1
-            kids[1, 0] = -1
+    n_t = items.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            scratch = new_scratch(n_bins)
+            sscratch = new_spatial_scratch(sb)
+            kids = children[2 * t:2 * t + 2]
+            kids_cb = children_cb[2 * t:2 * t + 2]
+            r = split_node(lower, upper, face, flags, faces, vertices, items[t, 0], items[t, 1], items[t, 2],
+                           items[t, 3], items[t, 4], items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, sb, ct,
+                           ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch, kids, kids_cb, stats[t])
+            if r == LEAF:
+                stats[t, N_STATS] += 1
+                kids[0, 0] = -1
+                kids[1, 0] = -1
 
 
 @kernel
@@ -911,7 +924,7 @@ def build_sbvh(refs: References, geometry, opts: SBVHOptions, progress, workspac
         tasks, tasks_cb = np.concatenate(tasks), np.concatenate(tasks_cb)
         order = np.argsort(-tasks[:, 3], kind="stable")
         tasks, tasks_cb = np.ascontiguousarray(tasks[order]), np.ascontiguousarray(tasks_cb[order])
-    with timer.phase("subtrees"), topdown.dynamic_schedule():
+    with timer.phase("subtrees"):
         task_stats = np.zeros((tasks.shape[0], N_STATS + 1), np.int64)
         build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, *pool, *args, task_stats)
     totals = top_stats + task_stats.sum(axis=0)

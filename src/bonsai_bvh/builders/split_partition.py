@@ -71,6 +71,7 @@ from numba import prange
 from ..kernels.aabb import half_area
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..layouts.memory import aligned_empty
 from .sbvh import new_spatial_scratch, spatial_bins, spatial_sweep
 from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, clear_bounds, grow_box, midpoint_plane,
@@ -432,11 +433,17 @@ def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, 
                  flags, out):
     """``decide_group`` for every group ``(b, n, cap)`` of a level (in one segment); ``out`` gets
     one row of ``N_DEC`` decisions per group."""
-    for g in prange(groups.shape[0]):
-        boxes = np.empty((10, 6), np.float32)
-        trial = np.empty(N_DEC, np.float64)
-        decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups_cb[g], t_max, mode,
-                     huge, shrink, aside, n_planes, flags, boxes, out[g], trial)
+    n_g = groups.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_g)):
+        while True:
+            g = next_task(counter, n_g)
+            if g < 0:
+                break
+            boxes = np.empty((10, 6), np.float32)
+            trial = np.empty(N_DEC, np.float64)
+            decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups_cb[g], t_max, mode,
+                         huge, shrink, aside, n_planes, flags, boxes, out[g], trial)
 
 
 @parallel_kernel
@@ -639,18 +646,24 @@ def apply_level(lower, upper, face, vertices, faces, groups, decisions, out_b, o
     """``apply_group`` (or ``apply_group_out`` where ``out_b >= 0``: the right set goes to the new
     segment ``d_*`` at ``out_b``, ``out_cap`` rows) for every group of a level in one segment that
     is split (action KEEP or SPLIT)."""
-    for g in prange(groups.shape[0]):
-        a = int(decisions[g, D_ACTION])
-        if a == FINAL:
-            continue
-        if out_b[g] >= 0:
-            apply_group_out(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2],
-                            int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), flags, d_lower, d_upper,
-                            d_face, out_b[g], out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
-        else:
-            apply_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2], a,
-                        int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), flags,
-                        children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+    n_g = groups.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_g)):
+        while True:
+            g = next_task(counter, n_g)
+            if g < 0:
+                break
+            a = int(decisions[g, D_ACTION])
+            if a == FINAL:
+                continue
+            if out_b[g] >= 0:
+                apply_group_out(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2],
+                                int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), flags, d_lower, d_upper,
+                                d_face, out_b[g], out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+            else:
+                apply_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2], a,
+                            int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), flags,
+                            children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
 
 
 @kernel
@@ -672,13 +685,19 @@ def compact_in_place(lower, upper, face, src_b, n, dst_b):
 @parallel_kernel
 def copy_groups(lower, upper, face, src_b, n, d_lower, d_upper, d_face, dst_b):
     """Copy the groups ``(src_b[g], n[g])`` to ``dst_b[g]`` of other arrays (disjoint ranges)."""
-    for g in prange(src_b.shape[0]):
-        s, d = src_b[g], dst_b[g]
-        for k in range(n[g]):
-            for c in range(3):
-                d_lower[d + k, c] = lower[s + k, c]
-                d_upper[d + k, c] = upper[s + k, c]
-            d_face[d + k] = face[s + k]
+    n_g = src_b.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_g)):
+        while True:
+            g = next_task(counter, n_g)
+            if g < 0:
+                break
+            s, d = src_b[g], dst_b[g]
+            for k in range(n[g]):
+                for c in range(3):
+                    d_lower[d + k, c] = lower[s + k, c]
+                    d_upper[d + k, c] = upper[s + k, c]
+                d_face[d + k] = face[s + k]
 
 
 @parallel_kernel

@@ -23,6 +23,7 @@ from numba import prange
 
 from ..kernels.aabb import half_area
 from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import load8f, row_half_area, splat8f, vmax
 from ..kernels.sah import make_leaf, small_leaf
 from ..kernels.sort import argsort_float32
@@ -236,20 +237,32 @@ def sweep_subtree(box, orders, slot, b, e, side, p_lower, p_upper, p_first, p_co
 def sweep_tasks(box, orders, tasks, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                 ct, ci, min_leaf, max_leaf):
     """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``) in parallel."""
-    for t in prange(tasks.shape[0]):
-        sweep_subtree(box, orders, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3],
-                      p_lower, p_upper, p_first, p_count, areas, flag, tmp, ct, ci, min_leaf, max_leaf)
+    n_t = tasks.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            sweep_subtree(box, orders, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3],
+                          p_lower, p_upper, p_first, p_count, areas, flag, tmp, ct, ci, min_leaf, max_leaf)
 
 
 @parallel_kernel
 def sweep_level(box, orders, items, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                 ct, ci, min_leaf, max_leaf, children):
     """Split every node of one level in parallel (see ``binned.binned_level``)."""
-    for t in prange(items.shape[0]):
-        s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
-        m, c = split_node(box, orders, s, b, e, sd, p_lower, p_upper, p_first, p_count,
-                          areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
-        topdown.write_children(children, t, m, c, b, e)
+    n_t = items.shape[0]
+    counter = new_counter()
+    for _ in prange(workers(n_t)):
+        while True:
+            t = next_task(counter, n_t)
+            if t < 0:
+                break
+            s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
+            m, c = split_node(box, orders, s, b, e, sd, p_lower, p_upper, p_first, p_count,
+                              areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
+            topdown.write_children(children, t, m, c, b, e)
 
 
 @kernel
@@ -297,7 +310,7 @@ def sweep_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> Bu
             return children, np.empty((children.shape[0], 0), np.float32)
 
         tasks, _ = topdown.breadth_first(items, np.empty((len(items), 0), np.float32), threshold, split_level)
-    with timer.phase("subtrees"), topdown.dynamic_schedule():
+    with timer.phase("subtrees"):
         sweep_tasks(box, orders, tasks, *pool, *scratch, *args)
     with timer.phase("gather"):
         leaf_refs = References(*gather_refs(refs.lower, refs.upper, refs.face, orders[0]))

@@ -146,10 +146,3 @@ def breadth_first(items: np.ndarray, aux: np.ndarray, threshold: int, split_leve
     ta = np.concatenate(tasks_aux)
     order = np.argsort(-(t[:, 2] - t[:, 1]), kind="stable")
     return np.ascontiguousarray(t[order]), np.ascontiguousarray(ta[order])
-
-
-def dynamic_schedule():
-    """Context in which ``prange`` hands out iterations one at a time (tasks differ in size)."""
-    import numba
-
-    return numba.parallel_chunksize(1)

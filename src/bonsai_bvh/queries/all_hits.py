@@ -20,11 +20,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..traversal.triangle import ray_setup, watertight
 from ._common import BLOCK, F0, chunks, half_open, slab
 
@@ -119,18 +119,23 @@ def _pass1(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique,
     n = org.shape[0]
     cap = buf_t.shape[1]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            k = all_one(bounds, child, count, tri, ref_face, org[i, 0], org[i, 1], org[i, 2],
-                        dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt,
-                        buf_t[i], buf_f[i], buf_u[i], buf_v[i], cap)
-            raw[i] = k
-            if k <= cap:
-                final[i] = sort_unique(buf_t[i], buf_f[i], buf_u[i], buf_v[i], k)
-            else:
-                final[i] = -1
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                k = all_one(bounds, child, count, tri, ref_face, org[i, 0], org[i, 1], org[i, 2],
+                            dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt,
+                            buf_t[i], buf_f[i], buf_u[i], buf_v[i], cap)
+                raw[i] = k
+                if k <= cap:
+                    final[i] = sort_unique(buf_t[i], buf_f[i], buf_u[i], buf_v[i], k)
+                else:
+                    final[i] = -1
 
 
 @parallel_kernel
@@ -216,12 +221,17 @@ def count_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, u
 def _count_batch(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_stack, block, out):
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            out[i] = count_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
-                               dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt)
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                out[i] = count_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
+                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt)
 
 
 @dataclass(frozen=True)
@@ -290,44 +300,43 @@ def intersect_all(wide, tri, ref_face, org, dirs, t_min, t_max, unique: bool, n_
     n = org.shape[0]
     parts = []
     total = 0
-    with numba.parallel_chunksize(1):
-        for b, e in chunks(n):
-            m = e - b
-            buf_t = np.empty((m, CAP), np.float32)
-            buf_f = np.empty((m, CAP), np.int32)
-            buf_u = np.empty((m, CAP), np.float32)
-            buf_v = np.empty((m, CAP), np.float32)
-            raw = np.empty(m, np.int64)
-            final = np.empty(m, np.int64)
-            o, d, lo, hi = org[b:e], dirs[b:e], t_min[b:e], t_max[b:e]
-            _pass1(wide.bounds, wide.child, wide.count, tri, ref_face, o, d, lo, hi, unique, n_stack, BLOCK,
-                   buf_t, buf_f, buf_u, buf_v, raw, final)
-            over_rays = np.flatnonzero(final < 0).astype(np.int64)
-            over = np.full(m, -1, np.int64)
-            over[over_rays] = np.arange(len(over_rays))
-            starts = np.zeros(len(over_rays) + 1, np.int64)
-            np.cumsum(raw[over_rays], out=starts[1:])
-            sc = starts[-1]
-            sc_t = np.empty(sc, np.float32)
-            sc_f = np.empty(sc, np.int32)
-            sc_u = np.empty(sc, np.float32)
-            sc_v = np.empty(sc, np.float32)
-            if len(over_rays):
-                _pass2(wide.bounds, wide.child, wide.count, tri, ref_face, o, d, lo, hi, unique, n_stack,
-                       over_rays, starts, sc_t, sc_f, sc_u, sc_v, final)
-            offsets = np.zeros(m + 1, np.int64)
-            np.cumsum(final, out=offsets[1:])
-            h = int(offsets[-1])
-            out_t = np.empty(h, np.float32)
-            out_f = np.empty(h, np.int32)
-            out_u = np.empty(h, np.float32)
-            out_v = np.empty(h, np.float32)
-            _gather(offsets, final, buf_t, buf_f, buf_u, buf_v, over, starts, sc_t, sc_f, sc_u, sc_v,
-                    out_t, out_f, out_u, out_v)
-            parts.append((offsets[:-1] + total, out_t, out_f, out_u, out_v))
-            total += h
-            if progress is not None:
-                progress("intersect_all", e / n)
+    for b, e in chunks(n):
+        m = e - b
+        buf_t = np.empty((m, CAP), np.float32)
+        buf_f = np.empty((m, CAP), np.int32)
+        buf_u = np.empty((m, CAP), np.float32)
+        buf_v = np.empty((m, CAP), np.float32)
+        raw = np.empty(m, np.int64)
+        final = np.empty(m, np.int64)
+        o, d, lo, hi = org[b:e], dirs[b:e], t_min[b:e], t_max[b:e]
+        _pass1(wide.bounds, wide.child, wide.count, tri, ref_face, o, d, lo, hi, unique, n_stack, BLOCK,
+               buf_t, buf_f, buf_u, buf_v, raw, final)
+        over_rays = np.flatnonzero(final < 0).astype(np.int64)
+        over = np.full(m, -1, np.int64)
+        over[over_rays] = np.arange(len(over_rays))
+        starts = np.zeros(len(over_rays) + 1, np.int64)
+        np.cumsum(raw[over_rays], out=starts[1:])
+        sc = starts[-1]
+        sc_t = np.empty(sc, np.float32)
+        sc_f = np.empty(sc, np.int32)
+        sc_u = np.empty(sc, np.float32)
+        sc_v = np.empty(sc, np.float32)
+        if len(over_rays):
+            _pass2(wide.bounds, wide.child, wide.count, tri, ref_face, o, d, lo, hi, unique, n_stack,
+                   over_rays, starts, sc_t, sc_f, sc_u, sc_v, final)
+        offsets = np.zeros(m + 1, np.int64)
+        np.cumsum(final, out=offsets[1:])
+        h = int(offsets[-1])
+        out_t = np.empty(h, np.float32)
+        out_f = np.empty(h, np.int32)
+        out_u = np.empty(h, np.float32)
+        out_v = np.empty(h, np.float32)
+        _gather(offsets, final, buf_t, buf_f, buf_u, buf_v, over, starts, sc_t, sc_f, sc_u, sc_v,
+                out_t, out_f, out_u, out_v)
+        parts.append((offsets[:-1] + total, out_t, out_f, out_u, out_v))
+        total += h
+        if progress is not None:
+            progress("intersect_all", e / n)
     offsets = np.empty(n + 1, np.int64)
     offsets[-1] = total
     if parts:
@@ -342,10 +351,9 @@ def count_hits(wide, tri, org, dirs, t_min, t_max, unique: bool, n_stack: int, p
     """``(n,)`` int32 hits per validated ray, for a tree with one reference per face."""
     n = org.shape[0]
     out = np.empty(n, np.int32)
-    with numba.parallel_chunksize(1):
-        for b, e in chunks(n):
-            _count_batch(wide.bounds, wide.child, wide.count, tri, org[b:e], dirs[b:e], t_min[b:e], t_max[b:e],
-                         unique, n_stack, BLOCK, out[b:e])
-            if progress is not None:
-                progress("count", e / n)
+    for b, e in chunks(n):
+        _count_batch(wide.bounds, wide.child, wide.count, tri, org[b:e], dirs[b:e], t_min[b:e], t_max[b:e],
+                     unique, n_stack, BLOCK, out[b:e])
+        if progress is not None:
+            progress("count", e / n)
     return out

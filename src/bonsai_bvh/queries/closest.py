@@ -15,11 +15,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ._common import BLOCK, chunks
 
 
@@ -232,26 +232,31 @@ def _closest_batch(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, bl
     n = pts.shape[0]
     width = child.shape[1]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         st_d = np.empty(n_stack, np.float64)
         hit_d = np.empty(width, np.float64)
         hit_c = np.empty(width, np.int32)
         hit_n = np.empty(width, np.int32)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            px = pts[i, 0]
-            py = pts[i, 1]
-            pz = pts[i, 2]
-            d2, f, u, v, qx, qy, qz = closest_one(bounds, child, count, tri, ref_face, px, py, pz, max_d2,
-                                                  st_node, st_cnt, st_d, hit_d, hit_c, hit_n)
-            out_f[i] = f
-            out_u[i] = u
-            out_v[i] = v
-            out_d[i] = np.sqrt(d2)
-            out_p[i, 0] = qx
-            out_p[i, 1] = qy
-            out_p[i, 2] = qz
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                px = pts[i, 0]
+                py = pts[i, 1]
+                pz = pts[i, 2]
+                d2, f, u, v, qx, qy, qz = closest_one(bounds, child, count, tri, ref_face, px, py, pz, max_d2,
+                                                      st_node, st_cnt, st_d, hit_d, hit_c, hit_n)
+                out_f[i] = f
+                out_u[i] = u
+                out_v[i] = v
+                out_d[i] = np.sqrt(d2)
+                out_p[i, 0] = qx
+                out_p[i, 1] = qy
+                out_p[i, 2] = qz
 
 
 class ClosestPoints(NamedTuple):
@@ -286,10 +291,9 @@ def closest_points(wide, tri, ref_face, pts, max_distance: float, n_stack: int, 
     out_v = np.empty(n, np.float64)
     out_d = np.empty(n, np.float64)
     max_d2 = np.inf if np.isinf(max_distance) else float(max_distance) ** 2
-    with numba.parallel_chunksize(1):
-        for b, e in chunks(n):
-            _closest_batch(wide.bounds, wide.child, wide.count, tri, ref_face, pts[b:e], max_d2, n_stack, BLOCK,
-                           out_p[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_d[b:e])
-            if progress is not None:
-                progress("closest_point", e / n)
+    for b, e in chunks(n):
+        _closest_batch(wide.bounds, wide.child, wide.count, tri, ref_face, pts[b:e], max_d2, n_stack, BLOCK,
+                       out_p[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_d[b:e])
+        if progress is not None:
+            progress("closest_point", e / n)
     return ClosestPoints(out_p, out_f, out_u, out_v, out_d)

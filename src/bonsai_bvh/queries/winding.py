@@ -30,11 +30,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ._common import BLOCK, TreeSchedule, chunks, owner_references
 
 INV_4PI = 1.0 / (4.0 * np.pi)
@@ -296,11 +296,16 @@ def winding_one(first, count, tri, center, normal, moment, radius, owned, px, py
 def _winding_batch(first, count, tri, center, normal, moment, radius, owned, pts, beta2, n_stack, block, out):
     n = pts.shape[0]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         stack = np.empty(n_stack, np.int64)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            out[i] = winding_one(first, count, tri, center, normal, moment, radius, owned,
-                                 pts[i, 0], pts[i, 1], pts[i, 2], beta2, stack)
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                out[i] = winding_one(first, count, tri, center, normal, moment, radius, owned,
+                                     pts[i, 0], pts[i, 1], pts[i, 2], beta2, stack)
 
 
 def winding_numbers(nodes, depth: int, tri, data: WindingData, pts, accuracy: float, progress=None) -> np.ndarray:
@@ -308,12 +313,11 @@ def winding_numbers(nodes, depth: int, tri, data: WindingData, pts, accuracy: fl
     n = pts.shape[0]
     out = np.empty(n, np.float64)
     n_stack = int(depth) + 2
-    with numba.parallel_chunksize(1):
-        for b, e in chunks(n):
-            _winding_batch(nodes.first, nodes.count, tri, data.center, data.normal, data.moment, data.radius,
-                           data.owned, pts[b:e], float(accuracy) ** 2, n_stack, BLOCK, out[b:e])
-            if progress is not None:
-                progress("winding_number", e / n)
+    for b, e in chunks(n):
+        _winding_batch(nodes.first, nodes.count, tri, data.center, data.normal, data.moment, data.radius,
+                       data.owned, pts[b:e], float(accuracy) ** 2, n_stack, BLOCK, out[b:e])
+        if progress is not None:
+            progress("winding_number", e / n)
     return out
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
 from ..layouts.packed import PackedBVH
@@ -112,19 +111,18 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     out_s = np.zeros((n if stats else 0, 2), np.int32)
     packed = isinstance(data, PackedBVH)
     n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
-    with numba.parallel_chunksize(1):
-        for b, e in _chunks(n):
-            args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
-                    out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
-            if packed and packets and not stats and data.width == 8:
-                packet.closest_batch(data.nodes, data.blocks, data.width, *args)
-            elif packed:
-                vector.closest_batch(data.nodes, data.blocks, data.width, *args)
-            else:
-                w = data.wide
-                closest_batch(w.bounds, w.child, w.count, data.tri, data.ref_face, *args)
-            if progress is not None:
-                progress("trace", e / n)
+    for b, e in _chunks(n):
+        args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
+                out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
+        if packed and packets and not stats and data.width == 8:
+            packet.closest_batch(data.nodes, data.blocks, data.width, *args)
+        elif packed:
+            vector.closest_batch(data.nodes, data.blocks, data.width, *args)
+        else:
+            w = data.wide
+            closest_batch(w.bounds, w.child, w.count, data.tri, data.ref_face, *args)
+        if progress is not None:
+            progress("trace", e / n)
     return Hits(out_t, out_f, out_u, out_v), (out_s if stats else None)
 
 
@@ -136,15 +134,14 @@ def any_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None):
     out_s = np.zeros((n if stats else 0, 2), np.int32)
     packed = isinstance(data, PackedBVH)
     n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
-    with numba.parallel_chunksize(1):
-        for b, e in _chunks(n):
-            args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK, out_h[b:e],
-                    out_s[b:e] if stats else out_s)
-            if packed:
-                vector.any_batch(data.nodes, data.blocks, data.width, *args)
-            else:
-                w = data.wide
-                any_batch(w.bounds, w.child, w.count, data.tri, *args)
-            if progress is not None:
-                progress("trace", e / n)
+    for b, e in _chunks(n):
+        args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK, out_h[b:e],
+                out_s[b:e] if stats else out_s)
+        if packed:
+            vector.any_batch(data.nodes, data.blocks, data.width, *args)
+        else:
+            w = data.wide
+            any_batch(w.bounds, w.child, w.count, data.tri, *args)
+        if progress is not None:
+            progress("trace", e / n)
     return out_h, (out_s if stats else None)

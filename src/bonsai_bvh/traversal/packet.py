@@ -31,6 +31,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import (ctz, le_mask, load8f, splat8f, store8f, vmax, vmin, vmul, vsub)
 from .triangle import F0, pick, ray_setup
 from .vector import DOWN, F32_INF, UP, closest_rays, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
@@ -300,21 +301,28 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     n = org.shape[0]
     n_packets = (n + PACKET - 1) // PACKET
     per = max(1, 4 * block // PACKET)  # packets per prange iteration: 4 blocks, so that the choice carries
-    for g in prange((n_packets + per - 1) // per):
+    n_g = (n_packets + per - 1) // per
+    counter = new_counter()
+    for _ in prange(workers(n_g)):
         scratch = ray_scratch(n_stack)
         st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
         st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)
-        wait = 0  # packets to trace ray by ray before the next try as a packet
-        for p in range(g * per, min(n_packets, (g + 1) * per)):
-            b = p * PACKET
-            e = min(n, b + PACKET)
-            if wait == 0 and width == 8 and coherent(dirs, b, e):
-                entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face,
-                                                 out_u, out_v, st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs,
-                                                 o_near, o_far, rk, rays, pb, best, rset, rkk, act)
-                if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
-                    wait = RETRY
-                continue
-            wait = max(0, wait - 1)
-            closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, b, e, scratch, out_t, out_face, out_u, out_v,
-                         out_stats)
+        while True:
+            g = next_task(counter, n_g)
+            if g < 0:
+                break
+            wait = 0  # packets to trace ray by ray before the next try as a packet
+            for p in range(g * per, min(n_packets, (g + 1) * per)):
+                b = p * PACKET
+                e = min(n, b + PACKET)
+                if wait == 0 and width == 8 and coherent(dirs, b, e):
+                    entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t,
+                                                     out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
+                                                     hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rset, rkk,
+                                                     act)
+                    if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
+                        wait = RETRY
+                    continue
+                wait = max(0, wait - 1)
+                closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, b, e, scratch, out_t, out_face, out_u,
+                             out_v, out_stats)

@@ -35,6 +35,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, prefetch,
                             splat4f, splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
 from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup, watertight9
@@ -449,15 +450,20 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         scratch = ray_scratch(n_stack)
-        lo, hi = bi * block, min(n, (bi + 1) * block)
-        if width == 8:
-            closest_rays(nodes, blocks, 8, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
-                         out_stats)
-        else:
-            closest_rays(nodes, blocks, 4, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
-                         out_stats)
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            lo, hi = bi * block, min(n, (bi + 1) * block)
+            if width == 8:
+                closest_rays(nodes, blocks, 8, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
+                             out_stats)
+            else:
+                closest_rays(nodes, blocks, 4, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
+                             out_stats)
 
 
 @parallel_kernel
@@ -465,10 +471,15 @@ def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out
     """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         scratch = ray_scratch(n_stack)
-        lo, hi = bi * block, min(n, (bi + 1) * block)
-        if width == 8:
-            any_rays(nodes, blocks, 8, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats)
-        else:
-            any_rays(nodes, blocks, 4, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats)
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            lo, hi = bi * block, min(n, (bi + 1) * block)
+            if width == 8:
+                any_rays(nodes, blocks, 8, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats)
+            else:
+                any_rays(nodes, blocks, 4, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats)

@@ -22,6 +22,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import inline, parallel_kernel
+from ..kernels.tasks import new_counter, next_task, workers
 from .triangle import ray_setup, watertight
 
 ROBUST = np.float32(2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
@@ -239,7 +240,8 @@ def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
     ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         st_t = np.empty(n_stack, np.float32)
@@ -248,11 +250,16 @@ def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
         hit_n = np.empty(child.shape[1], np.int32)
         e0 = np.empty(child.shape[1], np.float32)
         e1 = np.empty(child.shape[1], np.float32)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
-                                               org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
-                                               t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0, e1)
-            store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
+                                                   org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                                   t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0,
+                                                   e1)
+                store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
 
 
 @parallel_kernel
@@ -260,7 +267,8 @@ def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block
     """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
-    for bi in prange(n_blocks):
+    counter = new_counter()
+    for _ in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         hit_d = np.empty(child.shape[1], np.float32)
@@ -268,8 +276,12 @@ def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block
         hit_n = np.empty(child.shape[1], np.int32)
         e0 = np.empty(child.shape[1], np.float32)
         e1 = np.empty(child.shape[1], np.float32)
-        for i in range(bi * block, min(n, (bi + 1) * block)):
-            h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
-                                  dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt,
-                                  hit_d, hit_c, hit_n, e0, e1)
-            store_any(i, h, vis, tst, out_hit, out_stats)
+        while True:
+            bi = next_task(counter, n_blocks)
+            if bi < 0:
+                break
+            for i in range(bi * block, min(n, (bi + 1) * block)):
+                h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
+                                      dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt,
+                                      hit_d, hit_c, hit_n, e0, e1)
+                store_any(i, h, vis, tst, out_hit, out_stats)
