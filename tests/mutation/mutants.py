@@ -142,7 +142,8 @@ MUTANTS = [
            (("        if not (abs(t) < F32_INF):  # overflow", "        if False:  # overflow"),),
            why="hits with t = inf on tiny or huge triangles"),
     # ------------------------------------------------------------ layouts
-    Mutant("collapse opens the smallest child", "layouts/wide.py", (("                        if a > best_a:", "                        if a < best_a or best < 0:"),),
+    Mutant("collapse opens the smallest child", "layouts/wide.py",
+           (("if areas[s] > best_a:", "if areas[s] >= 0.0 and (areas[s] < best_a or best < 0):"),),
            tests=["tests/test_quality_pins.py"], why="wide nodes of other children: more work per ray (the pins)"),
     # ------------------------------------------------------------ cost model and builders
     Mutant("leaf rule ignores the SAH", "kernels/sah.py",
