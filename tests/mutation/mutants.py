@@ -244,7 +244,7 @@ MUTANTS = [
            (("if n <= size <= 2 * n and", "if n <= size and"),),
            tests=["tests/test_memory.py"], why="a small array pins a large free buffer"),
     Mutant("collapse opens the last of equal-area children", "layouts/wide.py",
-           (("if areas[s] > best_a:", "if areas[s] >= best_a:"),),
+           (("if areas[s] > best_a:", "if areas[s] >= best_a and areas[s] >= 0.0:"),),
            tests=["tests/test_quality_pins.py", "tests/test_vector_tracer.py"], why="another wide tree (ties of equal boxes are common in grids)"),
     Mutant("task counter not atomic", "kernels/tasks.py",
            (('return builder.atomic_rmw("add", ptr, val, "monotonic")',
