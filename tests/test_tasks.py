@@ -15,7 +15,7 @@ from bonsai_bvh.kernels.tasks import fetch_add, new_counter, next_task, workers
 @njit(parallel=True)
 def _take_all(n_tasks, spins, done, ran_on):
     counter = new_counter()
-    for _ in prange(workers(n_tasks)):
+    for _w in prange(workers(n_tasks)):
         while True:
             i = next_task(counter, n_tasks)
             if i < 0:

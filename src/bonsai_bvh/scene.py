@@ -195,7 +195,7 @@ def _scene_batch(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_
     width = max(tc.shape[1], oc.shape[1])
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         st_node = np.empty(n_top, np.int32)
         st_cnt = np.empty(n_top, np.int32)
         st_t = np.empty(n_top, np.float32)

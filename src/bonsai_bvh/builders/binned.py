@@ -297,7 +297,7 @@ def binned_tasks(rows, tasks, tasks_cb, p_lower, p_upper, p_first, p_count, n_bi
     """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``; centroid bounds ``tasks_cb``) in parallel."""
     n_t = tasks.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:
@@ -313,7 +313,7 @@ def binned_level(rows, items, items_cb, p_lower, p_upper, p_first, p_count, n_bi
     children of item ``i`` (slot -1 when it became a leaf) and ``children_cb`` their centroid bounds."""
     n_t = items.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:

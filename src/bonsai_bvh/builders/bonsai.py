@@ -88,7 +88,7 @@ def partition_level(lower, upper, face, items, items_cb, t_max, children, childr
     of group ``i`` as ``(b, e)`` rows, or ``(-1, -1)`` twice when group ``i`` is final."""
     n_t = items.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:
@@ -215,7 +215,7 @@ def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_co
     each worker taking the next group in the given order (``kernels/tasks.py``)."""
     n = groups.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n)):
+    for _w in prange(workers(n)):
         while True:
             g = next_task(counter, n)
             if g < 0:

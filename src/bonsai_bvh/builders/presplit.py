@@ -307,7 +307,7 @@ def presplit_all(vertices, faces, lower, upper, face, counts, offsets, bounds, s
     """``presplit_chunk`` over the chunks ``[bounds[k], bounds[k + 1])`` in parallel."""
     n_k = bounds.shape[0] - 1
     counter = new_counter()
-    for _ in prange(workers(n_k)):
+    for _w in prange(workers(n_k)):
         while True:
             k = next_task(counter, n_k)
             if k < 0:

@@ -790,7 +790,7 @@ def build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, p_l
     """Build the subtrees of ``tasks`` in parallel; ``stats[t]`` receives task ``t``'s counters."""
     n_t = tasks.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:
@@ -806,7 +806,7 @@ def split_level(lower, upper, face, flags, faces, vertices, items, items_cb, p_l
     receive item ``t``'s children (slot -1 when it became a leaf), ``stats[t]`` its counters."""
     n_t = items.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:

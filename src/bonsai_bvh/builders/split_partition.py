@@ -435,7 +435,7 @@ def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, 
     one row of ``N_DEC`` decisions per group."""
     n_g = groups.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_g)):
+    for _w in prange(workers(n_g)):
         while True:
             g = next_task(counter, n_g)
             if g < 0:
@@ -458,34 +458,46 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
     n_g = groups.shape[0]
     cand_axis = np.full((n_g, 3), -1, np.int64)
     cand_plane = np.zeros((n_g, 3), np.float32)
-    for task in prange(2 * n_g):  # 1. the candidate planes
-        g = task // 2
-        b = groups[g, 0]
-        n = groups[g, 1]
-        if n <= t_max:
-            continue
-        cb = groups_cb[g]
-        if task % 2 == 0:
-            a0, p0 = midpoint_plane(cb)
-            cand_axis[g, 0] = a0
-            cand_plane[g, 0] = p0
-            bins = np.empty((n_planes, 6), np.float32)
-            counts = np.empty(n_planes, np.int64)
-            oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
-            cand_axis[g, 1] = oa
-            cand_plane[g, 1] = op
-        else:
-            cand_axis[g, 2], cand_plane[g, 2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
+    n_task = 2 * n_g
+    counter = new_counter()
+    for _w in prange(workers(n_task)):  # 1. the candidate planes
+        while True:
+            task = next_task(counter, n_task)
+            if task < 0:
+                break
+            g = task // 2
+            b = groups[g, 0]
+            n = groups[g, 1]
+            if n <= t_max:
+                continue
+            cb = groups_cb[g]
+            if task % 2 == 1:  # the spatial bins, the longer task, go first
+                a0, p0 = midpoint_plane(cb)
+                cand_axis[g, 0] = a0
+                cand_plane[g, 0] = p0
+                bins = np.empty((n_planes, 6), np.float32)
+                counts = np.empty(n_planes, np.int64)
+                oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
+                cand_axis[g, 1] = oa
+                cand_plane[g, 1] = op
+            else:
+                cand_axis[g, 2], cand_plane[g, 2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
     trials = np.zeros((n_g, 3, N_DEC), np.float64)
-    for task in prange(3 * n_g):  # 2. each candidate on its own flags
-        g = task // 3
-        c = task % 3
-        # all centroids in one point: the group stays whole (see decide_group)
-        if groups[g, 1] <= t_max or cand_axis[g, 0] < 0 or cand_axis[g, c] < 0:
-            continue
-        boxes = np.empty((10, 6), np.float32)
-        evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],
-                       cand_plane[g, c], mode, huge, shrink, aside, cand_flags[c], boxes, trials[g, c])
+    n_task = 3 * n_g
+    counter = new_counter()
+    for _w in prange(workers(n_task)):  # 2. each candidate on its own flags
+        while True:
+            task = next_task(counter, n_task)
+            if task < 0:
+                break
+            g = task // 3
+            c = 2 - task % 3  # the spatial candidate, the longest to evaluate, first
+            # all centroids in one point: the group stays whole (see decide_group)
+            if groups[g, 1] <= t_max or cand_axis[g, 0] < 0 or cand_axis[g, c] < 0:
+                continue
+            boxes = np.empty((10, 6), np.float32)
+            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],
+                           cand_plane[g, c], mode, huge, shrink, aside, cand_flags[c], boxes, trials[g, c])
     for g in prange(n_g):  # 3. the cheapest, chosen as decide_group does (first of equal costs)
         for k in range(N_DEC):
             out[g, k] = 0.0
@@ -648,7 +660,7 @@ def apply_level(lower, upper, face, vertices, faces, groups, decisions, out_b, o
     is split (action KEEP or SPLIT)."""
     n_g = groups.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_g)):
+    for _w in prange(workers(n_g)):
         while True:
             g = next_task(counter, n_g)
             if g < 0:
@@ -687,7 +699,7 @@ def copy_groups(lower, upper, face, src_b, n, d_lower, d_upper, d_face, dst_b):
     """Copy the groups ``(src_b[g], n[g])`` to ``dst_b[g]`` of other arrays (disjoint ranges)."""
     n_g = src_b.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_g)):
+    for _w in prange(workers(n_g)):
         while True:
             g = next_task(counter, n_g)
             if g < 0:

@@ -239,7 +239,7 @@ def sweep_tasks(box, orders, tasks, p_lower, p_upper, p_first, p_count, areas, f
     """Build the subtrees of ``tasks`` (rows ``slot, b, e, side``) in parallel."""
     n_t = tasks.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:
@@ -254,7 +254,7 @@ def sweep_level(box, orders, items, p_lower, p_upper, p_first, p_count, areas, f
     """Split every node of one level in parallel (see ``binned.binned_level``)."""
     n_t = items.shape[0]
     counter = new_counter()
-    for _ in prange(workers(n_t)):
+    for _w in prange(workers(n_t)):
         while True:
             t = next_task(counter, n_t)
             if t < 0:

@@ -120,7 +120,7 @@ def _pass1(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique,
     cap = buf_t.shape[1]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         while True:
@@ -222,7 +222,7 @@ def _count_batch(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_s
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         while True:

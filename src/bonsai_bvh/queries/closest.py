@@ -233,7 +233,7 @@ def _closest_batch(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, bl
     width = child.shape[1]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         st_d = np.empty(n_stack, np.float64)

@@ -297,7 +297,7 @@ def _winding_batch(first, count, tri, center, normal, moment, radius, owned, pts
     n = pts.shape[0]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         stack = np.empty(n_stack, np.int64)
         while True:
             bi = next_task(counter, n_blocks)

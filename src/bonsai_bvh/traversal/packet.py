@@ -303,7 +303,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     per = max(1, 4 * block // PACKET)  # packets per prange iteration: 4 blocks, so that the choice carries
     n_g = (n_packets + per - 1) // per
     counter = new_counter()
-    for _ in prange(workers(n_g)):
+    for _w in prange(workers(n_g)):
         scratch = ray_scratch(n_stack)
         st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
         st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)

@@ -451,7 +451,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         scratch = ray_scratch(n_stack)
         while True:
             bi = next_task(counter, n_blocks)
@@ -472,7 +472,7 @@ def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         scratch = ray_scratch(n_stack)
         while True:
             bi = next_task(counter, n_blocks)

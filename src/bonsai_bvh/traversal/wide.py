@@ -241,7 +241,7 @@ def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         st_t = np.empty(n_stack, np.float32)
@@ -268,7 +268,7 @@ def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
     counter = new_counter()
-    for _ in prange(workers(n_blocks)):
+    for _w in prange(workers(n_blocks)):
         st_node = np.empty(n_stack, np.int32)
         st_cnt = np.empty(n_stack, np.int32)
         hit_d = np.empty(child.shape[1], np.float32)
