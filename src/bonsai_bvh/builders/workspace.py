@@ -16,6 +16,9 @@ page-faulted about 100 times per binned build and 0 to 25 for the other builders
 ``Builder``, and the build times were the same within noise. The workspace pays where the allocator
 does not recycle (the first builds of a process, other allocators, interleaved work of other
 sizes); the faults are reported per build either way (``stats()["builder"]["page_faults"]``).
+Interleaving builds with the making of their traceable structure was such a case (Breakfast Room:
+about 4,800 faults per bonsais build, 3 us each on this project's VM): the buffers now come from
+the pool of ``layouts/memory.py``, to which a throw-away workspace gives them back when it dies.
 """
 
 from __future__ import annotations
