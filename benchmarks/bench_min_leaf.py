@@ -16,7 +16,8 @@ out = []
 for path in sorted(glob.glob("../shared/scenes/*.*z")) + sorted(glob.glob("../shared/scenes/*.json")):
     try:
         mesh = bonsai_bvh.load_mesh(path)
-    except Exception as e:
+    except Exception as e:  # a scene this machine cannot load is named, then skipped
+        print(f"skipped {path}: {e}", file=sys.stderr)
         continue
     bv, bt = {}, {}
     for m in sizes:

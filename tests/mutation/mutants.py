@@ -119,8 +119,8 @@ MUTANTS = [
              "            closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, b, e - 1, scratch,"),),
            tests=["tests/test_vector_tracer.py"], why="the last ray of every packet traced ray by ray keeps no hit"),
     Mutant("per-ray bounds sliced per chunk", "traversal/__init__.py",
-           (("            args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,\n                    out_t[b:e]",
-             "            args = (org[b:e], dirs[b:e], t_min[b:e], t_max[:e - b], n_stack, BLOCK,\n                    out_t[b:e]"),),
+           (("        args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,\n                out_t[b:e]",
+             "        args = (org[b:e], dirs[b:e], t_min[b:e], t_max[:e - b], n_stack, BLOCK,\n                out_t[b:e]"),),
            tests=["tests/test_interval.py"], why="every ray past the first chunk uses another ray's t_max"),
     # ------------------------------------------------------------ the triangle test
     Mutant("no sign-mix rejection", "traversal/triangle.py",
@@ -229,10 +229,10 @@ MUTANTS = [
            tests=["tests/test_bonsais.py", "tests/test_quality_pins.py"],
            why="bonsais' top levels never choose a spatial plane"),
     Mutant("parallel candidates all at the midpoint plane", "builders/split_partition.py",
-           (("        evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],\n"
-             "                       cand_plane[g, c], ",
-             "        evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, 0],\n"
-             "                       cand_plane[g, 0], "),),
+           (("            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],\n"
+             "                           cand_plane[g, c], ",
+             "            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, 0],\n"
+             "                           cand_plane[g, 0], "),),
            tests=["tests/test_bonsais.py", "tests/test_quality_pins.py"], why="bonsais' top levels lose their candidate planes"),
     Mutant("leaf-range check off by one", "serialize.py",
            (("(fi + count.astype(np.int64) > r)", "(fi + count.astype(np.int64) > r + 1)"),),

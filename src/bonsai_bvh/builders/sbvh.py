@@ -26,7 +26,7 @@ Top down; at every node (``split_node``):
    object split, is dropped;
 5. no valid split above ``max_leaf_size``: split at the median, as ``binned`` does.
 
-A reference's side of a plane is decided by the spatial bins of its bounds (``bin_index``: wholly
+A reference's side of a plane is decided by the spatial bins of its bounds (``spatial_bin``: wholly
 left when its upper bound's bin is below the plane, wholly right when its lower bound's bin is at
 or above it, else straddling), in the sweep and in the partition alike, so their counts agree.
 The bins' boxes only estimate the SAH and are computed in float32; the references a split creates
@@ -129,7 +129,7 @@ def new_spatial_scratch(sb):
 
 
 @kernel
-def bin_index(x, org, inv, last):
+def spatial_bin(x, org, inv, last):
     """Spatial bin of coordinate ``x``: ``floor((x - org) * inv)`` clamped to ``[0, last]``. The
     sweep and the partition both place references by this formula, so their counts agree.
 
@@ -297,8 +297,8 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
             # coordinates permuted: the axis first (the bins of axis a hold permuted boxes)
             la, lb, lc = lower[i, a], lower[i, a1], lower[i, a2]
             ha, hb, hc = upper[i, a], upper[i, a1], upper[i, a2]
-            f = bin_index(la, org, inv, last)
-            x = max(bin_index(ha, org, inv, last), f)
+            f = spatial_bin(la, org, inv, last)
+            x = max(spatial_bin(ha, org, inv, last), f)
             n_in[a, f] += 1
             n_out[a, x] += 1
             if f == x:
@@ -450,11 +450,11 @@ def spatial_partition(lower, upper, face, flags, faces, vertices, b, n, cap, axi
     i = b
     gt = b + n
     while i < gt:
-        if bin_index(upper[i, axis], org, inv, last) < k:
+        if spatial_bin(upper[i, axis], org, inv, last) < k:
             swap_rows(lower, upper, face, i, lt)
             lt += 1
             i += 1
-        elif bin_index(lower[i, axis], org, inv, last) >= k:
+        elif spatial_bin(lower[i, axis], org, inv, last) >= k:
             gt -= 1
             swap_rows(lower, upper, face, i, gt)
         else:

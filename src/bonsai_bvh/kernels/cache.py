@@ -21,7 +21,6 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
-import os
 from pathlib import Path
 
 import llvmlite

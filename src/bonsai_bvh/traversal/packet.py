@@ -117,8 +117,6 @@ def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_
     """Bit mask of the rays ``8 g .. 8 g + 7`` (of ``n_rays``) that enter child ``slot`` of record
     ``node`` within their own ``[t_min, cull]``: the single-ray slab test, one ray per lane.
     ``rays`` is the packet's SoA scratch (rows ox, oy, oz, ix, iy, iz, t_min, cull)."""
-    stride = 8 * width
-    base = node * stride
     k = 8 * g
     t0 = load8f(rays, 6 * 64 + k)
     t1 = splat8f(F32_INF)
