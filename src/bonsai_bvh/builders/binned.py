@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area, half_area32
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.sah import make_leaf, small_leaf
 from ..options import BinnedOptions
@@ -59,13 +59,13 @@ def new_scratch(n_bins):
             np.empty((2, 6), np.float32), np.empty((2, 6), np.float32), np.empty(3, np.float32))
 
 
-@kernel
+@inline
 def bins_for(n, n_bins):
     """Bins used for a node of ``n`` references."""
     return min(n_bins, max(4, n // 2))
 
 
-@kernel
+@inline
 def bin_scales(cb, nb, scales):
     """Per-axis bin scale into ``scales``: 0 for an axis of zero centroid extent, and for one so
     small (denormal) that the scale overflows float32: every centroid but the lowest would land in
@@ -215,7 +215,7 @@ def new_row_scratch(n_bins):
             np.empty((2, 8), np.float32), np.empty((2, 6), np.float32), scales)
 
 
-@kernel
+@inline
 def split_node(rows, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf,
                scratch, binned):
     """Decide and carry out the split of one node (pool slot ``s`` over rows ``[b, e)`` whose

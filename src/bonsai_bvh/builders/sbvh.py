@@ -79,7 +79,7 @@ from numba import prange
 
 from ..kernels.aabb import half_area, half_area32, union_box
 from ..kernels.clip import clip_box, tri_coords
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
@@ -592,7 +592,7 @@ def spatial_apply(lower, upper, face, flags, faces, vertices, lt, gt, end, axis,
     return i, q
 
 
-@kernel
+@inline
 def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, cb, p_lower, p_upper, p_first,
                p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch,
                kids, kids_cb, stats):

@@ -22,7 +22,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import load8f, row_half_area, splat8f, vmax
 from ..kernels.sah import make_leaf, small_leaf
@@ -73,7 +73,7 @@ def sort_axes(box, orders):
         argsort_float32(keys, orders[a], np.empty(2 * n, np.uint32), np.empty(n, np.int32))
 
 
-@kernel
+@inline
 def sweep_axis(box, order, b, e, areas):
     """Best split of positions ``[b, e)`` along one sorted ``order``: returns ``(m, sum_an)``, the
     left child being ``order[b:m]`` and ``sum_an = A_L N_L + A_R N_R`` (half areas, float32).
@@ -104,7 +104,7 @@ def sweep_axis(box, order, b, e, areas):
     return best_m, best
 
 
-@kernel
+@inline
 def sweep_node(box, orders, b, e, areas):
     """Best sweep split over the three axes: ``(axis, m, sum_an)`` (the first axis wins ties)."""
     best = INF32
@@ -134,7 +134,7 @@ def sweep_root(box, orders):
     return best_axis, ms[best_axis], np.float64(costs[best_axis])
 
 
-@kernel
+@inline
 def stable_partition(orders, axis, b, m, e, flag, tmp):
     """Split the orders of the two axes other than ``axis`` so that the references of
     ``orders[axis, b:m]`` come first, keeping both orders sorted. ``flag`` is indexed by reference,
@@ -162,7 +162,7 @@ def stable_partition(orders, axis, b, m, e, flag, tmp):
             orders[a, left + k - b] = tmp[k]
 
 
-@kernel
+@inline
 def write_box(box, order, b, e, p_lower, p_upper, slot):
     """Pool box ``slot`` = union of the references ``order[b:e]``."""
     a0 = a1 = a2 = a4 = a5 = a6 = -INF32
@@ -182,7 +182,7 @@ def write_box(box, order, b, e, p_lower, p_upper, slot):
     p_upper[slot, 2] = a6
 
 
-@kernel
+@inline
 def split_node(box, orders, s, b, e, side, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                ct, ci, min_leaf, max_leaf, axis, m, sum_an):
     """Decide and carry out the split of the node at pool slot ``s`` over positions ``[b, e)``.

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernels.jit import kernel
+from ..kernels.jit import inline, kernel
 
 START = 0
 END = 1
@@ -57,7 +57,7 @@ def new_stack():
     return np.empty((STACK, 4), np.int64)
 
 
-@kernel
+@inline
 def push(stack, sp, slot, b, e, side):
     """Push a work item; returns the new stack pointer."""
     stack[sp, 0] = slot
@@ -67,7 +67,7 @@ def push(stack, sp, slot, b, e, side):
     return sp + 1
 
 
-@kernel
+@inline
 def push_children(stack, sp, c, b, m, e):
     """Push the two children of a split node (pair at ``c``), the larger first; returns the new
     stack pointer."""

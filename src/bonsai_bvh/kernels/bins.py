@@ -110,7 +110,7 @@ def rows_centroid_bounds(rows, b, e, cb):
         cb[3 + a] = vget(hi, a)
 
 
-@kernel
+@inline
 def rows_box(rows, b, e, out):
     """``out`` (8 floats) = the row of the union box of rows ``[b, e)``."""
     acc = splat8f(-INF32)
@@ -119,7 +119,7 @@ def rows_box(rows, b, e, out):
     store8f(out, 0, acc)
 
 
-@kernel
+@inline
 def clear_row_bins(bins, bins_n, nb):
     """Empty the first ``nb`` bins of each axis (rows of -inf: the empty box)."""
     for a in range(3):
@@ -152,7 +152,7 @@ def bin_index(c, cmin, scale, nb):
     return int(x)
 
 
-@kernel
+@inline
 def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
     """Add rows ``[b, e)`` to the bins of every axis with a non-zero scale (cleared or holding
     earlier rows)."""
@@ -177,7 +177,7 @@ def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
             store8f(bins, (2 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (2 * bins.shape[1] + k) * ROW), row))
 
 
-@kernel
+@inline
 def sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child):
     """Cheapest bin boundary over the three axes: ``(axis, split_bin, sum_an)``, axis -1 when no
     boundary leaves both sides non-empty; ``child[0], child[1]`` (rows) receive the child boxes.
@@ -224,7 +224,7 @@ def sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child):
     return best_axis, best_bin, np.float64(best)
 
 
-@kernel
+@inline
 def partition_row_bins(rows, b, e, axis, split_bin, cmin, scale, nb, child_cb):
     """Hoare partition of rows ``[b, e)``: bin < ``split_bin`` first; returns the split position.
     The doubled-centroid bounds of both sides go to ``child_cb[0], child_cb[1]`` (6 floats each)."""

@@ -42,7 +42,14 @@ def inline(fn):
     Needed for what a ``prange`` body calls per item: the body of a parallel loop is compiled as a
     separate function, and plain ``@njit`` callees are then reached through a real call (every
     array argument passed as a struct of seven words), which LLVM cannot inline. Inlining the ray
-    traversal into its batch driver made it several times faster per ray. Its callers' cache
-    stamps include its module (``kernels/cache.py``), so editing it recompiles them.
+    traversal into its batch driver made it several times faster per ray. The same holds for a
+    builder's per-node step (``split_node``, called once per node with 15 to 30 arguments, most
+    of them arrays): LLVM leaves a function that large out of line, and each call passes every
+    array as a struct and unpacks the scratch tuples again. Inlining the binned builder's node step
+    and its binning, sweep and partition made the binned build 12-17 % faster (Breakfast Room,
+    Crytek Sponza, 1 and 2 threads, alternated in one process), the SBVH's node step 5-6 %, the
+    sweep's 3 % (Bonsai's mini trees); cold compilation of the four main builders took 76 s
+    instead of 64. Its callers' cache stamps include its module (``kernels/cache.py``), so editing
+    it recompiles them.
     """
     return _make(JIT, fn, inline="always")
