@@ -112,11 +112,11 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         for _ in range(args.repeats):
             bvh.intersect(o, d, n_threads=args.threads)
-    else:
-        bvh._packed(8)
+    else:  # the build with what tracing needs, as the benchmark times it (``BVH.prepare``)
+        bvh.prepare()
         t0 = time.perf_counter()
         for _ in range(args.repeats):
-            build(mesh, method=args.method, n_threads=args.threads)._packed(8)
+            build(mesh, method=args.method, n_threads=args.threads).prepare()
     dt = (time.perf_counter() - t0) / args.repeats
     n = write_perf_map()
     print(f"{'trace' if args.trace else 'build + structure'} {dt * 1e3:.1f} ms per repeat; "
