@@ -98,7 +98,7 @@ def _build(spec, opts, vertices, faces, progress, check_finite, workspace) -> BV
             face_references(v, f, out=refs)
         result = spec.fn(refs, Geometry(v, f), opts, progress, workspace=workspace)
         with timer.phase("compact"):
-            nodes, leaf_refs, depth = compact(result.pool, result.root, *result.refs, head=result.head)
+            nodes, leaf_refs = compact(result.pool, result.root, *result.refs, head=result.head)
             if kept:  # nothing the BVH holds may live in a workspace that is used again
                 leaf_refs = tuple(np.array(a, copy=True) if workspace.owns(a) else a for a in leaf_refs)
         seconds = time.perf_counter() - t0
@@ -109,7 +109,7 @@ def _build(spec, opts, vertices, faces, progress, check_finite, workspace) -> BV
         stats["page_faults"] = faults1 - faults0
     if kept:
         stats["workspace_bytes"] = workspace.nbytes
-    return BVH(v, f, nodes, leaf_refs[0], leaf_refs[1], leaf_refs[2], depth, spec.name, opts.as_dict(),
+    return BVH(v, f, nodes, leaf_refs[0], leaf_refs[1], leaf_refs[2], None, spec.name, opts.as_dict(),
                seconds, phases, stats)
 
 

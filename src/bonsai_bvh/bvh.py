@@ -15,7 +15,7 @@ import numpy as np
 
 from . import _validate
 from ._runtime import thread_limit
-from .layouts.binary import BinaryNodes
+from .layouts.binary import BinaryNodes, tree_depth
 from .layouts.wide import WideNodes, collapse
 from .metrics.check import check_bvh
 from .metrics.sah import sah_cost
@@ -53,7 +53,8 @@ class BVH:
     ref_lower, ref_upper : (R, 3) float32
         Box of each leaf reference (a clipped part of the face's box after splitting).
     depth : int
-        Nodes on the longest root-to-leaf path.
+        Nodes on the longest root-to-leaf path (computed on first use: a walk of the tree that
+        tracing does not need, so a build does not pay for it).
     method : str
         The builder that made the tree.
     options : dict
@@ -66,7 +67,7 @@ class BVH:
         Builder-specific statistics (e.g. pruned mini trees, peak reference bytes).
     """
 
-    def __init__(self, vertices, faces, nodes: BinaryNodes, ref_lower, ref_upper, prim_ids, depth: int,
+    def __init__(self, vertices, faces, nodes: BinaryNodes, ref_lower, ref_upper, prim_ids, depth: int | None,
                  method: str, options: dict, build_seconds: float = 0.0, phases: dict | None = None,
                  build_stats: dict | None = None):
         self.vertices = vertices
@@ -75,7 +76,7 @@ class BVH:
         self.ref_lower = ref_lower
         self.ref_upper = ref_upper
         self.prim_ids = prim_ids
-        self.depth = int(depth)
+        self._depth = None if depth is None else int(depth)
         self.method = method
         self.options = dict(options)
         self.build_seconds = float(build_seconds)
@@ -87,6 +88,13 @@ class BVH:
             a.setflags(write=False)
 
     # ------------------------------------------------------------------ sizes
+    @property
+    def depth(self) -> int:
+        """Nodes on the longest root-to-leaf path (1 for a single leaf)."""
+        if self._depth is None:
+            self._depth = int(tree_depth(self.nodes.first, self.nodes.count))
+        return self._depth
+
     @property
     def n_triangles(self) -> int:
         """Number of faces ``F``."""
@@ -512,7 +520,7 @@ class BVH:
                 opts["n_threads"] = n_threads
             new = build(v, self.faces, method=self.method, **opts)
             self.__dict__.update({k: getattr(new, k) for k in ("vertices", "nodes", "ref_lower", "ref_upper",
-                                                               "prim_ids", "depth", "build_seconds", "phases",
+                                                               "prim_ids", "_depth", "build_seconds", "phases",
                                                                "build_stats")})
             sch = TreeSchedule(new.nodes)
             self._first_sah = sah = schedule_sah(new.nodes.lower, new.nodes.upper, new.nodes.count, sch.post,

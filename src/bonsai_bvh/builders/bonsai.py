@@ -325,7 +325,7 @@ def top_tree(pool, promoted: np.ndarray, opts):
     ct, ci = float(opts.traversal_cost), float(opts.intersection_cost)
     sweep_subtree(box, orders, 0, 0, k, topdown.START, *top, np.empty(k, np.float32), np.empty(k, np.uint8),
                   np.empty(k, np.int32), ct, ci, 1, 1)
-    head_nodes, _, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
+    head_nodes, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
     replaced = 0
     if int(opts.top_treelets) > 0:
         from ..layouts.binary import BinaryNodes

@@ -215,8 +215,9 @@ def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face, head=None
     refs : tuple of (lower (M, 3) float32, upper (M, 3) float32, face (M,) int32)
         The references in leaf order (the input arrays themselves when the leaves tile them),
         ``M`` = number of references in leaves.
-    depth : int
-        Nodes on the longest root-to-leaf path (1 for a single leaf).
+
+    The depth of the tree is not computed here (``tree_depth``, on demand: ``BVH.depth``); it is
+    not needed to trace, and its walk took 1.9 ms of Breakfast Room's 3.4 ms compaction.
     """
     h = 0 if head is None else head[0].count.shape[0]
     new, m = _renumber(pool.count, root if head is None else -1, h)
@@ -235,4 +236,4 @@ def compact(pool: NodePool, root: int, ref_lower, ref_upper, ref_face, head=None
         leaf = count > 0
         first[leaf] = new_first[leaf]
         refs = (lo, hi, fc)
-    return BinaryNodes(lower, upper, first, count), refs, int(tree_depth(first, count))
+    return BinaryNodes(lower, upper, first, count), refs
