@@ -14,6 +14,7 @@ from conftest import grid_mesh, mixed_mesh, rays_at, triangle_soup
 from reference import assert_hits_match, brute_force_closest
 
 import bonsai_bvh
+from bonsai_bvh.builders import sbvh as S
 from bonsai_bvh.builders.sbvh import clip_box
 
 
@@ -283,3 +284,120 @@ def test_binneds_variant_keeps_embree_budgets():
     _hits_exact(bvh, v, f, n_rays=200)
     with pytest.raises(ValueError):
         bonsai_bvh.build(v, f, method="sbvh", variant="embree")
+
+
+@numba.njit(cache=False)
+def _chop_all(vertices, faces, lo, hi, node_lo, node_hi, sb, vector, sscratch):
+    """Spatial bins of axis 0-2 over the node box grown by every reference's parts (``chop`` of
+    each reference over the bins it spans, as ``sbvh.spatial_bins`` does), by the vector or the
+    scalar chop; returns the bins ``(3, 6, sb)``."""
+    bins, planes = sscratch[0], sscratch[3]
+    for a in range(3):
+        w = (node_hi[a] - node_lo[a]) / np.float32(sb)
+        for j in range(sb):
+            planes[a, j] = node_lo[a] + np.float32(j) * w
+            for c in range(3):
+                bins[a, c, j] = np.float32(np.inf)
+                bins[a, 3 + c, j] = -np.float32(np.inf)
+        planes[a, 0] = node_lo[a]
+        planes[a, sb] = node_hi[a]
+    for a in range(3):
+        inv = np.float32(1) / ((node_hi[a] - node_lo[a]) / np.float32(sb))
+        a1 = (a + 1) % 3
+        a2 = (a + 2) % 3
+        for i in range(faces.shape[0]):
+            la, lb, lc = lo[i, a], lo[i, a1], lo[i, a2]
+            ha, hb, hc = hi[i, a], hi[i, a1], hi[i, a2]
+            f = S.spatial_bin(la, node_lo[a], inv, sb - 1)
+            x = max(S.spatial_bin(ha, node_lo[a], inv, sb - 1), f)
+            if vector:
+                S.chop_into_bins8(vertices, faces, i, a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
+            else:
+                S.chop_into_bins(vertices, faces, i, a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
+    return bins[:, :, :sb].copy()
+
+
+def _chop_case(seed):
+    """Triangles in [-1, 1]^3 with 2-16 bins: random, snapped to the bin planes (vertices and edges
+    on planes, equal coordinates), with two vertices of equal x, and references clipped to a
+    sub-box of their triangle's box (as deeper in an SBVH)."""
+    from bonsai_bvh.builders.sbvh import new_spatial_scratch
+
+    rng = np.random.default_rng(seed)
+    n, sb = 60, int(rng.integers(2, 17))
+    v = rng.uniform(-1, 1, (3 * n, 3)).astype(np.float32)
+    if seed % 3 == 1:
+        v = (np.round(v * sb / 2) / (sb / 2)).astype(np.float32)
+    if seed % 5 == 2:
+        v[1::3, 0] = v[0::3, 0]
+    f = np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+    lo, hi = v[f].min(1), v[f].max(1)
+    if seed % 2:
+        t0, t1 = rng.uniform(0, 0.4, lo.shape), rng.uniform(0, 0.4, lo.shape)
+        lo, hi = (lo + (hi - lo) * t0).astype(np.float32), (hi - (hi - lo) * t1).astype(np.float32)
+    node = (np.full(3, -1, np.float32), np.full(3, 1, np.float32))
+    return v, f, lo, hi, node, sb, new_spatial_scratch
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_vector_chop_equals_the_scalar_chop(seed):
+    v, f, lo, hi, node, sb, scratch = _chop_case(seed)
+    want = _chop_all(v, f, lo, hi, *node, sb, False, scratch(16))
+    got = _chop_all(v, f, lo, hi, *node, sb, True, scratch(16))
+    assert np.isfinite(want).any()
+    np.testing.assert_array_equal(got, want)
+
+
+def _slab_part_box(tri, a, p_lo, p_hi):
+    """float64 box of the part of triangle ``tri`` (3, 3) with ``p_lo <= x[a] <= p_hi``
+    (Sutherland-Hodgman against the two planes), or None when the part is empty."""
+    poly = [np.asarray(q, np.float64) for q in tri]
+    for sign, p in ((1.0, p_lo), (-1.0, p_hi)):
+        if not np.isfinite(p):
+            continue
+        out = []
+        for k in range(len(poly)):
+            s, e = poly[k], poly[(k + 1) % len(poly)]
+            ds, de = sign * (s[a] - p), sign * (e[a] - p)
+            if ds >= 0:
+                out.append(s)
+            if (ds > 0 > de) or (ds < 0 < de):
+                out.append(s + (e - s) * (ds / (ds - de)))
+        poly = out
+        if not poly:
+            return None
+    pts = np.array(poly)
+    return pts.min(0), pts.max(0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_chop_bins_are_the_boxes_of_the_triangles_parts_in_each_slab(seed):
+    """Independent of the kernels' formulation: every bin's box is the union, over the triangles
+    that reach it, of the box of the triangle's part inside the bin's slab (float64 polygon
+    clipping; the first slab a reference reaches open downwards, its last upwards), within the
+    reference's box (coordinates permuted with the axis first), up to float32 rounding. A
+    reference reaches the bins from its lower bound's to
+    its upper bound's (``spatial_bin``, float32 as the kernels compute it): a triangle that only
+    touches a bin's upper plane from above does not reach that bin."""
+    v, f, lo, hi, node, sb, scratch = _chop_case(seed)
+    got = _chop_all(v, f, lo, hi, *node, sb, True, scratch(16))
+    # the bin planes as the kernels place them (float32), so that vertices on them fall alike
+    w = np.float32(2) / np.float32(sb)
+    planes = np.array([np.float32(-1) + np.float32(j) * w for j in range(sb)] + [1.0], np.float64)
+    for a in range(3):
+        perm = [a, (a + 1) % 3, (a + 2) % 3]
+        want = np.stack([np.full((3, sb), np.inf), np.full((3, sb), -np.inf)]).reshape(6, sb)
+        inv = np.float32(1) / w
+        for t in range(len(f)):
+            tri = v[f[t]].astype(np.float64)
+            first = S.spatial_bin(lo[t, a], np.float32(-1), inv, sb - 1)
+            last = max(S.spatial_bin(hi[t, a], np.float32(-1), inv, sb - 1), first)
+            for j in range(first, last + 1):
+                box = _slab_part_box(tri, a, -np.inf if j == first else planes[j], np.inf if j == last else planes[j + 1])
+                if box is None:
+                    continue
+                blo, bhi = np.maximum(box[0], lo[t]), np.minimum(box[1], hi[t])  # within the reference
+                if (blo <= bhi).all():
+                    want[:3, j] = np.minimum(want[:3, j], blo[perm])
+                    want[3:, j] = np.maximum(want[3:, j], bhi[perm])
+        np.testing.assert_allclose(got[a], want, atol=2e-6, err_msg=f"axis {a}")

@@ -113,6 +113,34 @@ def test_compares_give_ordered_bit_masks(lanes):
 
 
 @njit(cache=False)
+def _vselect(a, b, masks, out8, out4):
+    for j in range(masks.shape[0]):
+        m = masks[j]
+        S.store8f(out8, 8 * j, S.vselect(m, S.load8f(a, 8 * j), S.load8f(b, 8 * j)))
+        S.store4f(out4, 4 * j, S.vselect(m & 15, S.load4f(a, 4 * j), S.load4f(b, 4 * j)))
+        # a compare's mask, combined as an integer, selects as the compare itself would
+        x, y = S.load8f(a, 8 * j), S.load8f(b, 8 * j)
+        both = S.lt_mask(x, y) & ~S.eq_mask(x, x)  # (always empty: x < y implies x == x)
+        S.store8f(out8, 8 * (masks.shape[0] + j), S.vselect(S.lt_mask(x, y) | both, x, y))
+
+
+def test_vselect_takes_the_lanes_of_the_mask():
+    a, b = operands(8, 77)
+    n = len(a) // 8
+    masks = np.random.default_rng(3).integers(0, 256, n).astype(np.int64)
+    masks[:4] = [0, 255, 1, 128]
+    out8 = np.empty(16 * n, np.float32)
+    out4 = np.empty(4 * n, np.float32)
+    _vselect(a, b, masks, out8, out4)
+    bits8 = ((masks[:, None] >> np.arange(8)) & 1).astype(bool).ravel()
+    np.testing.assert_array_equal(out8[:8 * n], np.where(bits8, a, b))
+    bits4 = ((masks[:, None] >> np.arange(4)) & 1).astype(bool).ravel()
+    np.testing.assert_array_equal(out4, np.where(bits4, a[:4 * n], b[:4 * n]))
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(out8[8 * n:], np.where(a < b, a, b))  # NaN lanes: b
+
+
+@njit(cache=False)
 def _lanes_and_bits(a, ia, out_f, out_i, masks, counts, firsts):
     v = S.load8f(a, 0)
     iv = S.load8i(ia, 0)

@@ -84,6 +84,8 @@ from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
+from ..kernels.simd import (ge_mask, gt_mask, le_mask, load8f, lt_mask, splat8f, store8f, vadd, vmax, vmin, vmul,
+                            vselect, vsub)
 from ..layouts.binary import new_pool
 from ..layouts.memory import aligned_empty
 from ..options import SBVHOptions
@@ -116,15 +118,21 @@ split budget in bits 24-30 (Embree 2.7 kept it in the top 8 bits of the geometry
 moves with the row through every partition and swap."""
 
 
+SPAD = 8
+"""Padding behind the spatial bins and planes of each axis: the vector chop reads and writes eight
+bins (and nine planes) from any bin of a node, masked to those the reference spans."""
+
+
 @kernel
 def new_spatial_scratch(sb):
-    """Scratch of one worker for spatial binning: bin boxes ``(3, sb, 6)`` float32, entry and exit
-    counts ``(3, sb)``, bin planes ``(3, sb + 1)`` float32, suffix costs ``(3, sb)`` float64 and
-    suffix counts ``(3, sb)``, per-axis ``(origin, 1 / width, valid)`` ``(3, 3)`` float32, the two
-    children's boxes ``(2, 6)`` float32 and those of the split with every straddler duplicated
-    ``(2, 6)`` float32."""
-    return (np.empty((3, sb, 6), np.float32), np.empty((3, sb), np.int64), np.empty((3, sb), np.int64),
-            np.empty((3, sb + 1), np.float32), np.empty((3, sb), np.float64), np.empty((3, sb), np.int64),
+    """Scratch of one worker for spatial binning: bin boxes ``(3, 6, sb + SPAD)`` float32 (per
+    axis six rows over the bins: lower a, b, c, upper a, b, c of the permuted coordinates), entry
+    and exit counts ``(3, sb)``, bin planes ``(3, sb + 1 + SPAD)`` float32, suffix costs ``(3, sb)``
+    float64 and suffix counts ``(3, sb)``, per-axis ``(origin, 1 / width, valid)`` ``(3, 3)``
+    float32, the two children's boxes ``(2, 6)`` float32 and those of the split with every
+    straddler duplicated ``(2, 6)`` float32. The padding is zeros (lanes the vector chop masks)."""
+    return (np.zeros((3, 6, sb + SPAD), np.float32), np.empty((3, sb), np.int64), np.empty((3, sb), np.int64),
+            np.zeros((3, sb + 1 + SPAD), np.float32), np.empty((3, sb), np.float64), np.empty((3, sb), np.int64),
             np.empty((3, 3), np.float32), np.empty((2, 6), np.float32), np.empty((2, 6), np.float32))
 
 
@@ -144,22 +152,12 @@ def spatial_bin(x, org, inv, last):
     return int(v)
 
 
-@kernel
-def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes, bins):
-    """Grow the bins ``f .. x`` of axis ``a`` by the parts of reference ``(l, h)`` (triangle ``fc``)
-    inside them. Coordinates are permuted so that the axis comes first (``la, lb, lc``: the axis,
-    the next and the one after), and so are the bins' boxes (half areas do not change).
-
-    The part in bin ``j`` is bounded by the triangle's vertices inside the slab ``[p_j, p_j+1]``
-    and the points where its edges cross the slab's two planes (the first slab open downwards, the
-    last upwards), intersected with the reference's box: the box of clipping the reference at one
-    plane after the other, or tighter. With the vertices sorted along the axis (``u <= v <= w``), a
-    plane strictly inside ``(u, w)`` crosses the long edge ``uw`` and one short edge; the crossing
-    point of an edge is linear in the plane, from a slope computed once; each plane's points serve
-    the two slabs beside it. These boxes only estimate the SAH of the planes, so they are computed
-    in float32 without outward rounding; the references a split creates are clipped exactly
-    (``clip_box``).
-    """
+@inline
+def sorted_triangle(vertices, faces, fc, a):
+    """Triangle ``fc`` with its coordinates permuted so that axis ``a`` comes first and its vertices
+    sorted along it (``u, v, w``: ``a0 <= a1 <= a2``), and the slopes of the other two coordinates
+    along its edges ``uw``, ``uv``, ``vw`` (0 on an edge of no extent along the axis): ``(a0, b0,
+    c0, a1, b1, c1, a2, b2, c2, suwb, suwc, suvb, suvc, svwb, svwc)``."""
     x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, fc)
     if a == 0:
         a0, b0, c0, a1, b1, c1, a2, b2, c2 = x0, y0, z0, x1, y1, z1, x2, y2, z2
@@ -167,7 +165,6 @@ def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes,
         a0, b0, c0, a1, b1, c1, a2, b2, c2 = y0, z0, x0, y1, z1, x1, y2, z2, x2
     else:
         a0, b0, c0, a1, b1, c1, a2, b2, c2 = z0, x0, y0, z1, x1, y1, z2, x2, y2
-    # sort the vertices along the axis: u, v, w
     if a0 > a1:
         a0, b0, c0, a1, b1, c1 = a1, b1, c1, a0, b0, c0
     if a1 > a2:
@@ -184,6 +181,28 @@ def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes,
     suvc = (c1 - c0) / duv if duv > zero else zero
     svwb = (b2 - b1) / dvw if dvw > zero else zero
     svwc = (c2 - c1) / dvw if dvw > zero else zero
+    return a0, b0, c0, a1, b1, c1, a2, b2, c2, suwb, suwc, suvb, suvc, svwb, svwc
+
+
+@kernel
+def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes, bins):
+    """Grow the bins ``f .. x`` of axis ``a`` by the parts of reference ``(l, h)`` (triangle ``fc``)
+    inside them, one bin after the other: the scalar reference of :func:`chop_into_bins8`, which
+    the builders use (``tests/test_sbvh.py`` compares the two). Coordinates are permuted so that the
+    axis comes first (``la, lb, lc``: the axis, the next and the one after), and so are the bins'
+    boxes (half areas do not change); ``bins[a]`` holds six rows over the bins.
+
+    The part in bin ``j`` is bounded by the triangle's vertices inside the slab ``[p_j, p_j+1]``
+    and the points where its edges cross the slab's two planes (the first slab open downwards, the
+    last upwards), intersected with the reference's box: the box of clipping the reference at one
+    plane after the other, or tighter. With the vertices sorted along the axis (``u <= v <= w``), a
+    plane strictly inside ``(u, w)`` crosses the long edge ``uw`` and one short edge; the crossing
+    point of an edge is linear in the plane, from a slope computed once; each plane's points serve
+    the two slabs beside it. These boxes only estimate the SAH of the planes, so they are computed
+    in float32 without outward rounding; the references a split creates are clipped exactly
+    (``clip_box``).
+    """
+    a0, b0, c0, a1, b1, c1, a2, b2, c2, suwb, suwc, suvb, suvc, svwb, svwc = sorted_triangle(vertices, faces, fc, a)
     pok = False
     pb0 = pc0 = INF32
     pb1 = pc1 = -INF32
@@ -251,12 +270,127 @@ def chop_into_bins(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes,
         bc0 = max(bc0, lc)
         bc1 = min(bc1, hc)
         if alo <= ahi and bb0 <= bb1 and bc0 <= bc1:
-            bins[a, j, 0] = min(bins[a, j, 0], alo)
-            bins[a, j, 1] = min(bins[a, j, 1], bb0)
-            bins[a, j, 2] = min(bins[a, j, 2], bc0)
-            bins[a, j, 3] = max(bins[a, j, 3], ahi)
-            bins[a, j, 4] = max(bins[a, j, 4], bb1)
-            bins[a, j, 5] = max(bins[a, j, 5], bc1)
+            bins[a, 0, j] = min(bins[a, 0, j], alo)
+            bins[a, 1, j] = min(bins[a, 1, j], bb0)
+            bins[a, 2, j] = min(bins[a, 2, j], bc0)
+            bins[a, 3, j] = max(bins[a, 3, j], ahi)
+            bins[a, 4, j] = max(bins[a, 4, j], bb1)
+            bins[a, 5, j] = max(bins[a, 5, j], bc1)
+
+
+@inline
+def _crossing8(p, a0, b0, c0, a1, b1, c1, suwb, suwc, suvb, suvc, svwb, svwc):
+    """Where the edges of the sorted triangle cross the planes ``p`` (8 lanes; meaningful where
+    ``a0 < p < a2``): the long edge ``uw`` and the short edge ``uv`` below ``v``, ``vw`` above it,
+    ``uw`` twice through ``v``. Returns the bounds ``(b lo, b hi, c lo, c hi)`` of the two points,
+    each coordinate by the scalar code's formula."""
+    t = vsub(p, a0)
+    qb = vadd(b0, vmul(t, suwb))
+    qc = vadd(c0, vmul(t, suwc))
+    t2 = vsub(p, a1)
+    below = lt_mask(p, a1)
+    above = gt_mask(p, a1)
+    rb = vselect(below, vadd(b0, vmul(t, suvb)), vselect(above, vadd(b1, vmul(t2, svwb)), qb))
+    rc = vselect(below, vadd(c0, vmul(t, suvc)), vselect(above, vadd(c1, vmul(t2, svwc)), qc))
+    return vmin(qb, rb), vmax(qb, rb), vmin(qc, rc), vmax(qc, rc)
+
+
+@inline
+def _grow8(m, lo, hi, v):
+    """``(min(lo, v), max(hi, v))`` in the lanes of mask ``m``, ``(lo, hi)`` elsewhere."""
+    return vselect(m, vmin(lo, v), lo), vselect(m, vmax(hi, v), hi)
+
+
+@inline
+def _lower_bins(bins, off, m, v):
+    """The lower bounds ``bins.flat[off : off + 8]`` lowered to ``v`` in the lanes of mask ``m``."""
+    old = load8f(bins, off)
+    store8f(bins, off, vselect(m, vmin(old, v), old))
+
+
+@inline
+def _upper_bins(bins, off, m, v):
+    """The upper bounds ``bins.flat[off : off + 8]`` raised to ``v`` in the lanes of mask ``m``."""
+    old = load8f(bins, off)
+    store8f(bins, off, vselect(m, vmax(old, v), old))
+
+
+@inline
+def chop_into_bins8(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes, bins):
+    """:func:`chop_into_bins` eight bins at a time (``kernels/simd.py``): lane ``k`` is bin
+    ``j0 + k``, its slab's planes are two vector loads, and every branch of the scalar code is a
+    lane mask. The first bin's slab is open downwards (its lower plane taken as -inf) and the last
+    one's upwards, which also rules out their outer crossing points; the crossing points of each
+    plane are computed for both slabs beside it instead of carried over. The same floats as the
+    scalar kernel, lane by lane. A reference spans 4.7 bins on average (Breakfast Room) and the
+    scalar loop took a third of the SBVH's build."""
+    a0, b0, c0, a1, b1, c1, a2, b2, c2, suwb, suwc, suvb, suvc, svwb, svwc = sorted_triangle(vertices, faces, fc, a)
+    inf8 = splat8f(INF32)
+    ninf8 = splat8f(-INF32)
+    A0, B0, C0 = splat8f(a0), splat8f(b0), splat8f(c0)
+    A1, B1, C1 = splat8f(a1), splat8f(b1), splat8f(c1)
+    A2, B2, C2 = splat8f(a2), splat8f(b2), splat8f(c2)
+    SUWB, SUWC, SUVB, SUVC = splat8f(suwb), splat8f(suwc), splat8f(suvb), splat8f(suvc)
+    SVWB, SVWC = splat8f(svwb), splat8f(svwc)
+    LA, LB, LC, HA, HB, HC = splat8f(la), splat8f(lb), splat8f(lc), splat8f(ha), splat8f(hb), splat8f(hc)
+    pstride = planes.shape[1]
+    bstride = bins.shape[2]
+    for j0 in range(f, x + 1, 8):
+        r = x - j0  # lane of the last bin, when below 8
+        valid = 255 if r >= 7 else (1 << (r + 1)) - 1
+        final = (1 << r) if r < 8 else 0
+        first = 1 if j0 == f else 0
+        lo_p = load8f(planes, a * pstride + j0)
+        hi_p = load8f(planes, a * pstride + j0 + 1)
+        lo_v = vselect(first, ninf8, lo_p)
+        hi_v = vselect(final, inf8, hi_p)
+        # 1. crossing points of the plane below (none in the first bin) ...
+        cross_lo = lt_mask(A0, lo_v) & lt_mask(lo_v, A2)
+        pb0, pb1, pc0, pc1 = _crossing8(lo_p, A0, B0, C0, A1, B1, C1, SUWB, SUWC, SUVB, SUVC, SVWB, SVWC)
+        alo = vselect(cross_lo, lo_p, inf8)
+        ahi = vselect(cross_lo, lo_p, ninf8)
+        bb0 = vselect(cross_lo, pb0, inf8)
+        bb1 = vselect(cross_lo, pb1, ninf8)
+        bc0 = vselect(cross_lo, pc0, inf8)
+        bc1 = vselect(cross_lo, pc1, ninf8)
+        # ... and of the plane above (none in the last)
+        cross_hi = lt_mask(A0, hi_v) & lt_mask(hi_v, A2)
+        qb0, qb1, qc0, qc1 = _crossing8(hi_p, A0, B0, C0, A1, B1, C1, SUWB, SUWC, SUVB, SUVC, SVWB, SVWC)
+        alo = vselect(cross_hi, vmin(alo, hi_p), alo)
+        ahi = vselect(cross_hi, hi_p, ahi)
+        bb0 = vselect(cross_hi, vmin(bb0, qb0), bb0)
+        bb1 = vselect(cross_hi, vmax(bb1, qb1), bb1)
+        bc0 = vselect(cross_hi, vmin(bc0, qc0), bc0)
+        bc1 = vselect(cross_hi, vmax(bc1, qc1), bc1)
+        # 2. the vertices inside each slab
+        m = ge_mask(A0, lo_v) & le_mask(A0, hi_v)
+        alo, ahi = _grow8(m, alo, ahi, A0)
+        bb0, bb1 = _grow8(m, bb0, bb1, B0)
+        bc0, bc1 = _grow8(m, bc0, bc1, C0)
+        m = ge_mask(A1, lo_v) & le_mask(A1, hi_v)
+        alo, ahi = _grow8(m, alo, ahi, A1)
+        bb0, bb1 = _grow8(m, bb0, bb1, B1)
+        bc0, bc1 = _grow8(m, bc0, bc1, C1)
+        m = ge_mask(A2, lo_v) & le_mask(A2, hi_v)
+        alo, ahi = _grow8(m, alo, ahi, A2)
+        bb0, bb1 = _grow8(m, bb0, bb1, B2)
+        bc0, bc1 = _grow8(m, bc0, bc1, C2)
+        # 3. within the reference's box; grow the bins whose part is not empty
+        alo = vmax(alo, LA)
+        ahi = vmin(ahi, HA)
+        bb0 = vmax(bb0, LB)
+        bb1 = vmin(bb1, HB)
+        bc0 = vmax(bc0, LC)
+        bc1 = vmin(bc1, HC)
+        ok = valid & le_mask(alo, ahi) & le_mask(bb0, bb1) & le_mask(bc0, bc1)
+        if ok != 0:
+            off = a * 6 * bstride + j0
+            _lower_bins(bins, off, ok, alo)
+            _lower_bins(bins, off + bstride, ok, bb0)
+            _lower_bins(bins, off + 2 * bstride, ok, bc0)
+            _upper_bins(bins, off + 3 * bstride, ok, ahi)
+            _upper_bins(bins, off + 4 * bstride, ok, bb1)
+            _upper_bins(bins, off + 5 * bstride, ok, bc1)
 
 
 @kernel
@@ -281,8 +415,8 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
             n_in[a, j] = 0
             n_out[a, j] = 0
             for c in range(3):
-                bins[a, j, c] = INF32
-                bins[a, j, 3 + c] = -INF32
+                bins[a, c, j] = INF32
+                bins[a, 3 + c, j] = -INF32
         planes[a, 0] = node_lo[a]
         planes[a, sb] = node_hi[a]
     last = sb - 1
@@ -302,14 +436,14 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
             n_in[a, f] += 1
             n_out[a, x] += 1
             if f == x:
-                bins[a, f, 0] = min(bins[a, f, 0], la)
-                bins[a, f, 1] = min(bins[a, f, 1], lb)
-                bins[a, f, 2] = min(bins[a, f, 2], lc)
-                bins[a, f, 3] = max(bins[a, f, 3], ha)
-                bins[a, f, 4] = max(bins[a, f, 4], hb)
-                bins[a, f, 5] = max(bins[a, f, 5], hc)
-            else:  # the rarer case: the reference spans several bins
-                chop_into_bins(vertices, faces, face[i] & fmask, a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
+                bins[a, 0, f] = min(bins[a, 0, f], la)
+                bins[a, 1, f] = min(bins[a, 1, f], lb)
+                bins[a, 2, f] = min(bins[a, 2, f], lc)
+                bins[a, 3, f] = max(bins[a, 3, f], ha)
+                bins[a, 4, f] = max(bins[a, 4, f], hb)
+                bins[a, 5, f] = max(bins[a, 5, f], hc)
+            else:  # the reference spans several bins
+                chop_into_bins8(vertices, faces, face[i] & fmask, a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
 
 
 @kernel
@@ -335,14 +469,14 @@ def spatial_sweep(n, sb, sscratch):
         lx = ly = lz = INF32
         ux = uy = uz = -INF32
         cnt = 0
+        bb = bins[a]
         for j in range(sb - 1, 0, -1):
-            bb = bins[a, j]
-            lx = min(lx, bb[0])
-            ly = min(ly, bb[1])
-            lz = min(lz, bb[2])
-            ux = max(ux, bb[3])
-            uy = max(uy, bb[4])
-            uz = max(uz, bb[5])
+            lx = min(lx, bb[0, j])
+            ly = min(ly, bb[1, j])
+            lz = min(lz, bb[2, j])
+            ux = max(ux, bb[3, j])
+            uy = max(uy, bb[4, j])
+            uz = max(uz, bb[5, j])
             cnt += n_out[a, j]
             rcost[a, j] = half_area(lx, ly, lz, ux, uy, uz) * cnt
             rcount[a, j] = cnt
@@ -350,13 +484,12 @@ def spatial_sweep(n, sb, sscratch):
         ux = uy = uz = -INF32
         nl = 0
         for k in range(1, sb):
-            bb = bins[a, k - 1]
-            lx = min(lx, bb[0])
-            ly = min(ly, bb[1])
-            lz = min(lz, bb[2])
-            ux = max(ux, bb[3])
-            uy = max(uy, bb[4])
-            uz = max(uz, bb[5])
+            lx = min(lx, bb[0, k - 1])
+            ly = min(ly, bb[1, k - 1])
+            lz = min(lz, bb[2, k - 1])
+            ux = max(ux, bb[3, k - 1])
+            uy = max(uy, bb[4, k - 1])
+            uz = max(uz, bb[5, k - 1])
             nl += n_in[a, k - 1]
             if nl == 0 or rcount[a, k] == 0:
                 continue

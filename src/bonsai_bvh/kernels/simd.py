@@ -4,7 +4,7 @@ Numba does not vectorise fixed 4- or 8-wide loops (its LLVM pipeline runs withou
 vectoriser, numba PR #8852), so the box tests of a wide BVH node compile to scalar code. Here a
 Numba type is held in an LLVM ``<N x float>`` / ``<N x i32>`` value (``register_model``), and every
 operation is an ``@intrinsic`` that emits generic LLVM IR: vector loads and stores, ``fadd``,
-``fcmp`` + ``select``, ``bitcast`` of an ``<N x i1>`` compare to an integer bit mask, ``llvm.cttz``,
+``fcmp`` + ``select``, ``bitcast`` of an ``<N x i1>`` compare to an integer bit mask and back (``vselect``), ``llvm.cttz``,
 ``llvm.ctpop``, ``llvm.fabs``, ``llvm.masked.compressstore``, ``llvm.prefetch``. LLVM lowers them for whatever CPU
 Numba targets: SSE to AVX-512 on x86-64 (one ``vcmpleps`` into a ``k`` mask, ``tzcnt`` to walk its
 bits), NEON on arm64 (an 8-lane op becomes two 4-lane ones). Nothing here is target-specific;
@@ -212,6 +212,25 @@ def _make_select(op: str):
 
 
 @intrinsic
+def vselect(typingctx, mask, x, y):
+    """``x`` in the lanes whose bit is set in the integer bit ``mask`` (as the compares return it,
+    bit ``k`` for lane ``k``), ``y`` elsewhere. Masks combine with ``&``, ``|`` and ``~`` as integers;
+    LLVM folds a compare's mask straight back into a vector select (a ``k`` register with
+    AVX-512, a blend elsewhere)."""
+    if not (isinstance(mask, types.Integer) and isinstance(x, Vec) and x == y):
+        return None
+    vt = x
+
+    def codegen(context, builder, sig, args):
+        m64 = context.cast(builder, args[0], sig.args[0], types.int64)
+        bits = builder.trunc(m64, ir.IntType(vt.lanes))
+        m = builder.bitcast(bits, ir.VectorType(ir.IntType(1), vt.lanes))
+        return builder.select(m, args[1], args[2])
+
+    return x(mask, x, y), codegen
+
+
+@intrinsic
 def vabs(typingctx, a):
     """``|a|`` lane by lane (``llvm.fabs``; float vectors)."""
     if not (isinstance(a, Vec) and a.kind == "f"):
@@ -365,4 +384,4 @@ __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
            "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",
-           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "ctz", "popcount", "row_half_area", "prefetch"]
+           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "vselect", "ctz", "popcount", "row_half_area", "prefetch"]
