@@ -141,6 +141,21 @@ def test_vselect_takes_the_lanes_of_the_mask():
 
 
 @njit(cache=False)
+def _concat(a, b, out, iout):
+    S.store8f(out, 0, S.vconcat(S.load4f(a, 0), S.load4f(b, 0)))
+    S.store8i(iout, 0, S.vconcat(S.load4i(a, 0), S.load4i(b, 0)))
+
+
+def test_vconcat_puts_the_second_vector_in_the_upper_lanes():
+    a = np.array([1.5, -0.0, np.nan, np.inf], np.float32)
+    b = np.array([-1.0, 2.0, 3e38, -np.inf], np.float32)
+    out, iout = np.empty(8, np.float32), np.empty(8, np.int32)
+    _concat(a, b, out, iout)
+    np.testing.assert_array_equal(out, np.concatenate([a, b]))
+    np.testing.assert_array_equal(iout, np.concatenate([a, b]).view(np.int32))
+
+
+@njit(cache=False)
 def _lanes_and_bits(a, ia, out_f, out_i, masks, counts, firsts):
     v = S.load8f(a, 0)
     iv = S.load8i(ia, 0)

@@ -84,14 +84,14 @@ from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
-from ..kernels.simd import (ge_mask, gt_mask, le_mask, load8f, lt_mask, splat8f, store8f, vadd, vmax, vmin, vmul,
-                            vselect, vsub)
+from ..kernels.simd import (ge_mask, gt_mask, le_mask, load8f, lt_mask, splat4f, splat8f, store8f, vadd, vconcat,
+                            vget, vmax, vmin, vmul, vselect, vset, vsub)
 from ..layouts.binary import new_pool
 from ..layouts.memory import aligned_empty
 from ..options import SBVHOptions
 from ..registry import register_builder
 from . import topdown
-from ..kernels.bins import bin_index
+from ..kernels.bins import bin_index, vtoint
 from .binned import accumulate_bins, bin_scales, bins_for, clear_bins, new_scratch, sweep_bins
 from .common import BuildResult, PhaseTimer, References
 from .topdown import START, child_pair
@@ -130,10 +130,13 @@ def new_spatial_scratch(sb):
     and exit counts ``(3, sb)``, bin planes ``(3, sb + 1 + SPAD)`` float32, suffix costs ``(3, sb)``
     float64 and suffix counts ``(3, sb)``, per-axis ``(origin, 1 / width, valid)`` ``(3, 3)``
     float32, the two children's boxes ``(2, 6)`` float32 and those of the split with every
-    straddler duplicated ``(2, 6)`` float32. The padding is zeros (lanes the vector chop masks)."""
+    straddler duplicated ``(2, 6)`` float32, and per axis and bin the box of the references
+    wholly inside that bin ``(3, sb, 8)`` float32 as rows ``-lower xyz, 0, upper xyz, 0`` (not
+    permuted). The padding is zeros (lanes the vector chop masks)."""
     return (np.zeros((3, 6, sb + SPAD), np.float32), np.empty((3, sb), np.int64), np.empty((3, sb), np.int64),
             np.zeros((3, sb + 1 + SPAD), np.float32), np.empty((3, sb), np.float64), np.empty((3, sb), np.int64),
-            np.empty((3, 3), np.float32), np.empty((2, 6), np.float32), np.empty((2, 6), np.float32))
+            np.empty((3, 3), np.float32), np.empty((2, 6), np.float32), np.empty((2, 6), np.float32),
+            np.empty((3, sb, 8), np.float32))
 
 
 @kernel
@@ -393,23 +396,43 @@ def chop_into_bins8(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes
             _upper_bins(bins, off + 5 * bstride, ok, bc1)
 
 
+@inline
+def spatial_bin4(v, org4, inv4, last4):
+    """:func:`spatial_bin` of the lanes of ``v`` (one coordinate per axis): the same clamp in float
+    (a NaN to 0) before the conversion."""
+    return vtoint(vmin(vmax(vmul(vsub(v, org4), inv4), splat4f(np.float32(0))), last4))
+
+
+@inline
+def _coords4(a, i):
+    """Row ``i`` of the ``(n, 3)`` array ``a`` in lanes 0-2 (lane 3 zero), without reading past the
+    row (a 4-lane load of the last row would)."""
+    return vset(vset(vset(splat4f(np.float32(0)), 0, a[i, 0]), 1, a[i, 1]), 2, a[i, 2])
+
+
 @kernel
 def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb, sscratch, fmask):
     """Bin rows ``[b, e)`` into ``sb`` equal spatial bins over the node box on every axis of
     non-zero extent: per bin the box of the reference parts inside it (coordinates permuted, the
     axis first), the references entering it (by their lower bound) and leaving from it (by their
-    upper bound)."""
-    bins, n_in, n_out, planes, axes = sscratch[0], sscratch[1], sscratch[2], sscratch[3], sscratch[6]
+    upper bound).
+
+    One pass over the rows: the bins of a reference's bounds on the three axes are one vector
+    computation; a reference inside one bin grows that bin's row of ``sscratch[9]`` with one
+    vector maximum (merged into the permuted bins at the end), one spanning several is chopped
+    into them (``chop_into_bins8``). The same bins as one scalar pass per axis."""
+    bins, n_in, n_out, planes, axes, singles = (sscratch[0], sscratch[1], sscratch[2], sscratch[3], sscratch[6],
+                                                sscratch[9])
     for a in range(3):
         ext = node_hi[a] - node_lo[a]
         w = ext / np.float32(sb)
         inv = np.float32(1) / w
         ok = ext > 0 and ext < INF32 and inv < INF32  # (NaN fails ext > 0)
         axes[a, 2] = np.float32(1) if ok else np.float32(0)
+        axes[a, 0] = node_lo[a] if ok else np.float32(0)
+        axes[a, 1] = inv if ok else np.float32(0)
         if not ok:
             continue
-        axes[a, 0] = node_lo[a]
-        axes[a, 1] = inv
         for j in range(sb):
             planes[a, j] = node_lo[a] + np.float32(j) * w
             n_in[a, j] = 0
@@ -417,33 +440,45 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
             for c in range(3):
                 bins[a, c, j] = INF32
                 bins[a, 3 + c, j] = -INF32
+            for c in range(8):
+                singles[a, j, c] = -INF32
         planes[a, 0] = node_lo[a]
         planes[a, sb] = node_hi[a]
     last = sb - 1
-    for a in range(3):  # one pass per axis: a fifth faster than the axis loop inside the row loop
-        if axes[a, 2] == 0:
-            continue
-        org = axes[a, 0]
-        inv = axes[a, 1]
-        a1 = (a + 1) % 3
-        a2 = (a + 2) % 3
-        for i in range(b, e):
-            # coordinates permuted: the axis first (the bins of axis a hold permuted boxes)
-            la, lb, lc = lower[i, a], lower[i, a1], lower[i, a2]
-            ha, hb, hc = upper[i, a], upper[i, a1], upper[i, a2]
-            f = spatial_bin(la, org, inv, last)
-            x = max(spatial_bin(ha, org, inv, last), f)
+    use0, use1, use2 = axes[0, 2] != 0, axes[1, 2] != 0, axes[2, 2] != 0
+    org4 = vset(vset(vset(splat4f(np.float32(0)), 0, axes[0, 0]), 1, axes[1, 0]), 2, axes[2, 0])
+    inv4 = vset(vset(vset(splat4f(np.float32(0)), 0, axes[0, 1]), 1, axes[1, 1]), 2, axes[2, 1])
+    last4 = splat4f(np.float32(last))
+    zero4 = splat4f(np.float32(0))
+    for i in range(b, e):
+        lo4 = _coords4(lower, i)
+        hi4 = _coords4(upper, i)
+        f4 = spatial_bin4(lo4, org4, inv4, last4)
+        x4 = vmax(spatial_bin4(hi4, org4, inv4, last4), f4)
+        row = vconcat(vsub(zero4, lo4), hi4)
+        for a in range(3):
+            if not (use0 if a == 0 else (use1 if a == 1 else use2)):
+                continue
+            f = vget(f4, a)
+            x = vget(x4, a)
             n_in[a, f] += 1
             n_out[a, x] += 1
             if f == x:
-                bins[a, 0, f] = min(bins[a, 0, f], la)
-                bins[a, 1, f] = min(bins[a, 1, f], lb)
-                bins[a, 2, f] = min(bins[a, 2, f], lc)
-                bins[a, 3, f] = max(bins[a, 3, f], ha)
-                bins[a, 4, f] = max(bins[a, 4, f], hb)
-                bins[a, 5, f] = max(bins[a, 5, f], hc)
-            else:  # the reference spans several bins
-                chop_into_bins8(vertices, faces, face[i] & fmask, a, f, x, la, lb, lc, ha, hb, hc, planes, bins)
+                off = (a * singles.shape[1] + f) * 8
+                store8f(singles, off, vmax(load8f(singles, off), row))
+            else:  # the reference spans several bins; coordinates permuted, the axis first
+                a1 = (a + 1) % 3
+                a2 = (a + 2) % 3
+                chop_into_bins8(vertices, faces, face[i] & fmask, a, f, x, lower[i, a], lower[i, a1], lower[i, a2],
+                                upper[i, a], upper[i, a1], upper[i, a2], planes, bins)
+    for a in range(3):  # the references inside one bin, permuted
+        if axes[a, 2] == 0:
+            continue
+        for c in range(3):
+            ca = (a + c) % 3
+            for j in range(sb):
+                bins[a, c, j] = min(bins[a, c, j], -singles[a, j, ca])
+                bins[a, 3 + c, j] = max(bins[a, 3 + c, j], singles[a, j, 4 + ca])
 
 
 @kernel

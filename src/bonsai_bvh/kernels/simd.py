@@ -231,6 +231,21 @@ def vselect(typingctx, mask, x, y):
 
 
 @intrinsic
+def vconcat(typingctx, lo, hi):
+    """The 8-lane vector of the lanes of ``lo`` then those of ``hi`` (two 4-lane vectors of one
+    kind): one ``shufflevector``."""
+    if not (isinstance(lo, Vec) and lo == hi and lo.lanes == 4):
+        return None
+    out = Vec(lo.kind, 8)
+
+    def codegen(context, builder, sig, args):
+        idx = ir.Constant(ir.VectorType(ir.IntType(32), 8), list(range(8)))
+        return builder.shuffle_vector(args[0], args[1], idx)
+
+    return out(lo, hi), codegen
+
+
+@intrinsic
 def vabs(typingctx, a):
     """``|a|`` lane by lane (``llvm.fabs``; float vectors)."""
     if not (isinstance(a, Vec) and a.kind == "f"):
@@ -384,4 +399,4 @@ __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
            "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",
-           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "vselect", "ctz", "popcount", "row_half_area", "prefetch"]
+           "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "vselect", "vconcat", "ctz", "popcount", "row_half_area", "prefetch"]
