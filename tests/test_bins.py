@@ -1,5 +1,5 @@
-"""The vector binning kernels over 32-byte rows (``kernels/bins.py``) against the scalar kernels
-of ``builders/binned.py``, value for value, on generated references with ties, flat and zero-extent
+"""The vector binning kernels over 32-byte rows (``kernels/bins.py``; for the SBVH, over rows
+assembled from ``(n, 3)`` arrays) against the scalar kernels of ``builders/binned.py``, value for value, on generated references with ties, flat and zero-extent
 axes."""
 
 from __future__ import annotations
@@ -40,10 +40,23 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     binned.bin_scales(cb, nb, vs[5])
     binned.clear_bins(sc[0], sc[1], nb)
     binned.accumulate_bins(lower, upper, b, e, cb, sc[5], nb, sc[0], sc[1])
+    filled = sc[1][:, :nb] > 0
+    # the SBVH's: the same rows assembled from the (n, 3) arrays (up to the last row)
+    xs = binned.new_row_scratch(32)
+    binned.bin_scales(cb, nb, xs[5])
+    bins.clear_row_bins(xs[0], xs[1], nb)
+    bins.accumulate_xyz_bins(lower, upper, b, n, cb, xs[5], nb, xs[0], xs[1])
+    sx = binned.new_scratch(32)
+    binned.bin_scales(cb, nb, sx[5])
+    binned.clear_bins(sx[0], sx[1], nb)
+    binned.accumulate_bins(lower, upper, b, n, cb, sx[5], nb, sx[0], sx[1])
+    np.testing.assert_array_equal(xs[1][:, :nb], sx[1][:, :nb])
+    fx = sx[1][:, :nb] > 0
+    np.testing.assert_array_equal(-xs[0][:, :nb, :3][fx], sx[0][:, :nb, :3][fx])
+    np.testing.assert_array_equal(xs[0][:, :nb, 4:7][fx], sx[0][:, :nb, 3:6][fx])
     bins.clear_row_bins(vs[0], vs[1], nb)
     bins.accumulate_row_bins(rows, b, e, cb, vs[5], nb, vs[0], vs[1])
     np.testing.assert_array_equal(vs[1][:, :nb], sc[1][:, :nb])
-    filled = sc[1][:, :nb] > 0
     np.testing.assert_array_equal(-vs[0][:, :nb, :3][filled], sc[0][:, :nb, :3][filled])
     np.testing.assert_array_equal(vs[0][:, :nb, 4:7][filled], sc[0][:, :nb, 3:6][filled])
     got = bins.sweep_row_bins(e - b, nb, vs[5], vs[0], vs[1], vs[2], vs[3])

@@ -21,8 +21,8 @@ Room 38.99 -> 39.11, build times within noise; not taken.)
 The build runs on 32-byte reference rows with the vector kernels of ``kernels/bins.py`` (one
 vector computation of the three bin indices and three vector maxima into the bins per reference,
 32-byte row swaps in the partition): the same trees as the scalar kernels below, which stay as
-their reference and serve the SBVH's object bins. Measured on Crytek Sponza against the scalar
-build (same trees): 105-107 -> 83-84 ms at 2 threads.
+their reference (the SBVH bins with the same vector kernels, ``accumulate_xyz_bins``). Measured
+on Crytek Sponza against the scalar build (same trees): 105-107 -> 83-84 ms at 2 threads.
 
 Parallelism (``parallel.py``): the root's binning runs over chunks in parallel, the levels of the
 top of the tree are built breadth first with one ``prange`` over the nodes of a level, and the

@@ -3,8 +3,9 @@ Bounding Volume Hierarchies", HPG 2009); the paper's BinnedS.
 
 Top down; at every node (``split_node``):
 
-1. the best **object split**: binned SAH over the reference centroids (the kernels of
-   ``binned.py``: ``n_bins`` bins, fewer on small nodes);
+1. the best **object split**: binned SAH over the reference centroids (the vector kernels of
+   ``kernels/bins.py``, the binned builder's: ``n_bins`` bins, fewer on small nodes; each
+   reference's row assembled from the ``lower, upper`` arrays, ``accumulate_xyz_bins``);
 2. when the two children of that split overlap by at least ``alpha * A(root)`` (half area of the
    intersection box; Stich et al.'s lambda test; no object split at all counts as overlapping)
    and the node's slice has free rows, the best **spatial split**: ``spatial_bins`` equal bins
@@ -91,8 +92,8 @@ from ..layouts.memory import aligned_empty
 from ..options import SBVHOptions
 from ..registry import register_builder
 from . import topdown
-from ..kernels.bins import bin_index, vtoint
-from .binned import accumulate_bins, bin_scales, bins_for, clear_bins, new_scratch, sweep_bins
+from ..kernels.bins import accumulate_xyz_bins, bin_index, clear_row_bins, coords4, sweep_row_bins, vtoint
+from .binned import bin_scales, bins_for
 from .common import BuildResult, PhaseTimer, References
 from .topdown import START, child_pair
 
@@ -137,6 +138,17 @@ def new_spatial_scratch(sb):
             np.zeros((3, sb + 1 + SPAD), np.float32), np.empty((3, sb), np.float64), np.empty((3, sb), np.int64),
             np.empty((3, 3), np.float32), np.empty((2, 6), np.float32), np.empty((2, 6), np.float32),
             np.empty((3, sb, 8), np.float32))
+
+
+@kernel
+def new_object_scratch(n_bins):
+    """Scratch of one worker for the object bins: bins ``(3, n_bins, 8)`` as rows ``-lower xyz, 0,
+    upper xyz, 0`` (``kernels/bins.py``), counts ``(3, n_bins)``, suffix costs ``(3, n_bins)``,
+    child boxes ``(2, 6)`` (lower xyz, upper xyz), child centroid bounds ``(2, 6)``, bin scales
+    ``(4,)`` (the last 0: a vector load reads four) and the child boxes as rows ``(2, 8)``."""
+    return (np.empty((3, n_bins, 8), np.float32), np.empty((3, n_bins), np.int64), np.empty((3, n_bins), np.float32),
+            np.empty((2, 6), np.float32), np.empty((2, 6), np.float32), np.zeros(4, np.float32),
+            np.empty((2, 8), np.float32))
 
 
 @kernel
@@ -403,13 +415,6 @@ def spatial_bin4(v, org4, inv4, last4):
     return vtoint(vmin(vmax(vmul(vsub(v, org4), inv4), splat4f(np.float32(0))), last4))
 
 
-@inline
-def _coords4(a, i):
-    """Row ``i`` of the ``(n, 3)`` array ``a`` in lanes 0-2 (lane 3 zero), without reading past the
-    row (a 4-lane load of the last row would)."""
-    return vset(vset(vset(splat4f(np.float32(0)), 0, a[i, 0]), 1, a[i, 1]), 2, a[i, 2])
-
-
 @kernel
 def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb, sscratch, fmask):
     """Bin rows ``[b, e)`` into ``sb`` equal spatial bins over the node box on every axis of
@@ -451,8 +456,8 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
     last4 = splat4f(np.float32(last))
     zero4 = splat4f(np.float32(0))
     for i in range(b, e):
-        lo4 = _coords4(lower, i)
-        hi4 = _coords4(upper, i)
+        lo4 = coords4(lower, i)
+        hi4 = coords4(upper, i)
         f4 = spatial_bin4(lo4, org4, inv4, last4)
         x4 = vmax(spatial_bin4(hi4, org4, inv4, last4), f4)
         row = vconcat(vsub(zero4, lo4), hi4)
@@ -769,7 +774,7 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
 
     Returns ``LEAF`` or ``SPLIT``; for a split, ``kids[0], kids[1]`` receive the children's
     ``(slot, side, b, n, cap)`` and ``kids_cb`` their centroid bounds."""
-    bins, bins_n, rarea, child, child_cb, scales = scratch
+    bins, bins_n, rarea, child, child_cb, scales, child_rows = scratch
     sides = sscratch[7]
     e = b + n
     if small_leaf(n, min_leaf):
@@ -782,9 +787,14 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
     # 1. object split
     nb = bins_for(n, n_bins)
     bin_scales(cb, nb, scales)
-    clear_bins(bins, bins_n, nb)
-    accumulate_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n)
-    axis, split_bin, obj_cost = sweep_bins(n, nb, scales, bins, bins_n, rarea, child)
+    clear_row_bins(bins, bins_n, nb)
+    accumulate_xyz_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n)
+    axis, split_bin, obj_cost = sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child_rows)
+    if axis >= 0:
+        for sd in range(2):
+            for k in range(3):
+                child[sd, k] = -child_rows[sd, k]
+                child[sd, 3 + k] = child_rows[sd, 4 + k]
     # 2. spatial split where the object split's children overlap
     if axis >= 0:
         overlap = half_area(max(child[0, 0], child[1, 0]), max(child[0, 1], child[1, 1]),
@@ -916,7 +926,7 @@ def build_subtree(lower, upper, face, flags, faces, vertices, item, item_cb, p_l
                   p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats):
     """Build the whole subtree of work item ``item`` (``slot, side, b, n, cap``; centroid bounds
     ``item_cb``) depth first."""
-    scratch = new_scratch(n_bins)
+    scratch = new_object_scratch(n_bins)
     sscratch = new_spatial_scratch(sb)
     kids = np.empty((2, 5), np.int64)
     kids_cb = np.empty((2, 6), np.float32)
@@ -979,7 +989,7 @@ def split_level(lower, upper, face, flags, faces, vertices, items, items_cb, p_l
             t = next_task(counter, n_t)
             if t < 0:
                 break
-            scratch = new_scratch(n_bins)
+            scratch = new_object_scratch(n_bins)
             sscratch = new_spatial_scratch(sb)
             kids = children[2 * t:2 * t + 2]
             kids_cb = children_cb[2 * t:2 * t + 2]

@@ -7,7 +7,8 @@ doubled centroid is ``upper - (-lower)`` in the low four lanes of ``hi - lo``; a
 three axes at once (subtract, multiply, clamp in float, convert) and three vector maxima into the
 bins; the bin sweep keeps its running boxes in vectors. The values are those of the scalar kernels
 of ``builders/binned.py`` (``accumulate_bins``, ``sweep_bins``, ``partition_rows``), which stay as
-their reference (``tests/test_bins.py``) and serve the SBVH, so the trees are the same.
+their reference (``tests/test_bins.py``), so the trees are the same. The SBVH, whose references
+are ``(n, 3)`` arrays, bins with ``accumulate_xyz_bins`` and sweeps with ``sweep_row_bins``.
 
 Bin indices clamp in float before the conversion (a NaN or out-of-range centroid goes to the edge
 bin; converting it first is undefined).
@@ -21,7 +22,8 @@ from numba import prange
 from numba.extending import intrinsic
 
 from .jit import inline, kernel, parallel_kernel
-from .simd import Vec, load4f, load8f, row_half_area, splat4f, splat8f, store8f, vget, vmax, vmin, vmul, vsub
+from .simd import (Vec, load4f, load8f, row_half_area, splat4f, splat8f, store8f, vadd, vconcat, vget, vmax, vmin, vmul,
+                   vset, vsub)
 
 INF32 = np.float32(np.inf)
 F0 = np.float32(0.0)
@@ -144,7 +146,7 @@ def bin_index(c, cmin, scale, nb):
     """Bin of centroid coordinate ``c``: ``floor((c - cmin) * scale)`` clamped to ``[0, nb)``, the
     clamp in float before the conversion (converting NaN or a float beyond int range is undefined):
     the scalar form of :func:`bin_index4`, used by every scalar binning and partition (``binned``'s
-    reference kernels, ``sbvh``'s object bins)."""
+    reference kernels, ``sbvh``'s object partition)."""
     x = (c - cmin) * scale
     x = x if x > F0 else F0
     top = np.float32(nb - 1)
@@ -175,6 +177,44 @@ def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
             k = vget(j, 2)
             bins_n[2, k] += 1
             store8f(bins, (2 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (2 * bins.shape[1] + k) * ROW), row))
+
+
+@inline
+def coords4(a, i):
+    """Row ``i`` of an ``(n, 3)`` float32 array in lanes 0-2 (lane 3 zero), without reading past the
+    row (a 4-lane load of the last row would)."""
+    return vset(vset(vset(splat4f(F0), 0, a[i, 0]), 1, a[i, 1]), 2, a[i, 2])
+
+
+@inline
+def accumulate_xyz_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
+    """:func:`accumulate_row_bins` for references kept as ``(n, 3)`` arrays ``lower, upper`` (the
+    SBVH's, whose spatial splits write boxes in place): each reference's row ``-lower, 0, upper,
+    0`` is assembled in registers, its bins on the three axes are one vector computation and the
+    bins grow by vector maxima. The bins of the scalar ``binned.accumulate_bins``, as rows."""
+    cmin4 = load4f(cb, 0)
+    scale4 = load4f(scales, 0)  # scales has 4 entries, the last 0
+    top4 = splat4f(np.float32(nb - 1))
+    zero4 = splat4f(F0)
+    use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
+    stride = bins.shape[1]
+    for i in range(b, e):
+        lo = coords4(lower, i)
+        hi = coords4(upper, i)
+        row = vconcat(vsub(zero4, lo), hi)
+        j = bin_index4(vadd(lo, hi), cmin4, scale4, top4)
+        if use0:
+            k = vget(j, 0)
+            bins_n[0, k] += 1
+            store8f(bins, k * ROW, vmax(load8f(bins, k * ROW), row))
+        if use1:
+            k = vget(j, 1)
+            bins_n[1, k] += 1
+            store8f(bins, (stride + k) * ROW, vmax(load8f(bins, (stride + k) * ROW), row))
+        if use2:
+            k = vget(j, 2)
+            bins_n[2, k] += 1
+            store8f(bins, (2 * stride + k) * ROW, vmax(load8f(bins, (2 * stride + k) * ROW), row))
 
 
 @inline
