@@ -69,6 +69,8 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
+from ..kernels.bins import accumulate_xyz_bins, clear_row_bins, coords4
+from ..kernels.simd import splat4f, splat8f, vconcat, vget, vmax, vsub
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
@@ -140,6 +142,9 @@ def evaluate_plane(lower, upper, face, vertices, faces, b, n, axis, plane2, mode
     n_two = 0
     n_huge = 0
     h_two = h_right = 0
+    zero4 = splat4f(np.float32(0))
+    acc_l = splat8f(-INF32)
+    acc_r = splat8f(-INF32)
     for r in range(b, b + n):
         left_side = lower[r, axis] + upper[r, axis] < plane2
         if aside and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
@@ -189,12 +194,14 @@ def evaluate_plane(lower, upper, face, vertices, faces, b, n, axis, plane2, mode
             if not lok and not rok:  # no part found: the row stays as it is and goes right
                 grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 n_sr += 1
-        elif left_side:
-            grow_box(dl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+        elif left_side:  # the disjoint sets' boxes grow in registers (rows -lower, upper)
+            acc_l = vmax(acc_l, vconcat(vsub(zero4, coords4(lower, r)), coords4(upper, r)))
             n_dl += 1
         else:
-            grow_box(dr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            acc_r = vmax(acc_r, vconcat(vsub(zero4, coords4(lower, r)), coords4(upper, r)))
             n_dr += 1
+    grow_box(dl, -vget(acc_l, 0), -vget(acc_l, 1), -vget(acc_l, 2), vget(acc_l, 4), vget(acc_l, 5), vget(acc_l, 6))
+    grow_box(dr, -vget(acc_r, 0), -vget(acc_r, 1), -vget(acc_r, 2), vget(acc_r, 4), vget(acc_r, 5), vget(acc_r, 6))
     n_l_keep = n_dl + n_ol
     n_main = n - (n_huge if aside else 0)
     if n_main == 0 or (n_huge == 0 or not aside) and (n_l_keep == 0 or n_l_keep == n_main):
@@ -321,34 +328,42 @@ def evaluate_plane(lower, upper, face, vertices, faces, b, n, axis, plane2, mode
 
 
 @kernel
-def object_plane(lower, upper, b, n, cb, k, bins, counts):
+def object_plane(lower, upper, b, n, cb, k):
     """The cheapest of the ``k - 1`` inner boundaries of ``k`` equal centroid bins per axis (binned
     SAH of the plain object split, Wald 2007): ``(axis, plane2, cost)``, axis -1 when none
-    separates the centroids. ``bins (k, 6)`` float32 and ``counts (k,)`` are scratch."""
+    separates the centroids. The rows are binned once for all three axes in vector code
+    (``kernels.bins.accumulate_xyz_bins``: bins ``floor((l + u - cb) k / extent)`` clamped in
+    float, boxes as rows of ``-lower, upper``), then each axis's boundaries are costed from its
+    bins' boxes as before."""
     best = np.inf
     best_axis = -1
     best_plane = np.float32(0)
     rb = np.empty(6, np.float32)
     lb = np.empty(6, np.float32)
+    rows = np.empty((3, k, 8), np.float32)
+    counts = np.empty((3, k), np.int64)
+    scales = np.zeros(4, np.float32)  # 0: an axis of no centroid extent, not binned
+    for a in range(3):
+        ext = cb[3 + a] - cb[a]
+        if ext > 0:
+            scales[a] = np.float32(k) / ext
+    clear_row_bins(rows, counts, k)
+    accumulate_xyz_bins(lower, upper, b, b + n, cb, scales, k, rows, counts)
+    bins = np.empty((k, 6), np.float32)
     for a in range(3):
         ext = cb[3 + a] - cb[a]
         if not ext > 0:
             continue
-        scale = np.float32(k) / ext
         for j in range(k):
-            clear_bounds(bins[j])
-            counts[j] = 0
-        for r in range(b, b + n):
-            x = (lower[r, a] + upper[r, a] - cb[a]) * scale
-            j = 0 if not x > 0 else (k - 1 if x >= k - 1 else int(x))
-            counts[j] += 1
-            grow_box(bins[j], lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            for c in range(3):
+                bins[j, c] = -rows[a, j, c]
+                bins[j, 3 + c] = rows[a, j, 4 + c]
         for j in range(1, k):  # boundary j: bins [0, j) left
             clear_bounds(lb)
             clear_bounds(rb)
             nl = 0
             for i in range(j):
-                nl += counts[i]
+                nl += counts[a, i]
                 grow_box(lb, bins[i, 0], bins[i, 1], bins[i, 2], bins[i, 3], bins[i, 4], bins[i, 5])
             for i in range(j, k):
                 grow_box(rb, bins[i, 0], bins[i, 1], bins[i, 2], bins[i, 3], bins[i, 4], bins[i, 5])
@@ -400,9 +415,7 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
         # cut every straddler of a star of triangles about that point, level after level)
         return
     if n_planes > 0:
-        bins = np.empty((n_planes, 6), np.float32)
-        counts = np.empty(n_planes, np.int64)
-        oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
+        oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes)
         cand_axis[1] = oa
         cand_plane[1] = op
         cand_axis[2], cand_plane[2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
@@ -475,9 +488,7 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
                 a0, p0 = midpoint_plane(cb)
                 cand_axis[g, 0] = a0
                 cand_plane[g, 0] = p0
-                bins = np.empty((n_planes, 6), np.float32)
-                counts = np.empty(n_planes, np.int64)
-                oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes, bins, counts)
+                oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes)
                 cand_axis[g, 1] = oa
                 cand_plane[g, 1] = op
             else:
