@@ -12,7 +12,8 @@ Top down; at every node (``split_node``):
    over the node's box (not the centroid bounds) on every axis (``min(spatial_bins, max(4, n))`` on
    nodes of ``n < spatial_bins`` references). Each reference enters the bin of its lower bound,
    leaves from the bin of its upper bound and grows every bin in between by the box of its
-   triangle's part inside it (``chop_into_bins``); a sweep over the bin planes gives the cheapest
+   triangle's part inside it (``chop_into_bins8``, eight bins at a time in vector code; the
+   scalar ``chop_into_bins`` is its reference); a sweep over the bin planes gives the cheapest
    ``A_L N_L + A_R N_R``;
 3. the cheaper of the two, then the leaf rule of ``kernels/sah.py``;
 4. a spatial split is carried out with **reference unsplitting** (Stich et al. section 4.4):
