@@ -118,10 +118,9 @@ def _vselect(a, b, masks, out8, out4):
         m = masks[j]
         S.store8f(out8, 8 * j, S.vselect(m, S.load8f(a, 8 * j), S.load8f(b, 8 * j)))
         S.store4f(out4, 4 * j, S.vselect(m & 15, S.load4f(a, 4 * j), S.load4f(b, 4 * j)))
-        # a compare's mask, combined as an integer, selects as the compare itself would
+        # compares' masks combined as integers: x where the two differ (ordered), else y
         x, y = S.load8f(a, 8 * j), S.load8f(b, 8 * j)
-        both = S.lt_mask(x, y) & ~S.eq_mask(x, x)  # (always empty: x < y implies x == x)
-        S.store8f(out8, 8 * (masks.shape[0] + j), S.vselect(S.lt_mask(x, y) | both, x, y))
+        S.store8f(out8, 8 * (masks.shape[0] + j), S.vselect(S.lt_mask(x, y) | S.gt_mask(x, y), x, y))
 
 
 def test_vselect_takes_the_lanes_of_the_mask():
@@ -137,7 +136,7 @@ def test_vselect_takes_the_lanes_of_the_mask():
     bits4 = ((masks[:, None] >> np.arange(4)) & 1).astype(bool).ravel()
     np.testing.assert_array_equal(out4, np.where(bits4, a[:4 * n], b[:4 * n]))
     with np.errstate(invalid="ignore"):
-        np.testing.assert_array_equal(out8[8 * n:], np.where(a < b, a, b))  # NaN lanes: b
+        np.testing.assert_array_equal(out8[8 * n:], np.where((a < b) | (a > b), a, b))  # equal or NaN: b
 
 
 @njit(cache=False)

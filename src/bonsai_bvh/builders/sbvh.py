@@ -86,14 +86,15 @@ from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
-from ..kernels.simd import (ge_mask, gt_mask, le_mask, load8f, lt_mask, splat4f, splat8f, store8f, vadd, vconcat,
-                            vget, vmax, vmin, vmul, vselect, vset, vsub)
+from ..kernels.simd import (ge_mask, gt_mask, le_mask, load8f, lt_mask, splat4f, splat8f, store8f, vadd, vget, vmax,
+                            vmin, vmul, vselect, vsub)
 from ..layouts.binary import new_pool
 from ..layouts.memory import aligned_empty
 from ..options import SBVHOptions
 from ..registry import register_builder
 from . import topdown
-from ..kernels.bins import accumulate_xyz_bins, bin_index, clear_row_bins, coords4, sweep_row_bins, vtoint
+from ..kernels.bins import (accumulate_xyz_bins, bin_index, bin_index4, box_from_row, clear_row_bins, coords4, ref_row,
+                            sweep_row_bins)
 from .binned import bin_scales, bins_for
 from .common import BuildResult, PhaseTimer, References
 from .topdown import START, child_pair
@@ -155,7 +156,8 @@ def new_object_scratch(n_bins):
 @kernel
 def spatial_bin(x, org, inv, last):
     """Spatial bin of coordinate ``x``: ``floor((x - org) * inv)`` clamped to ``[0, last]``. The
-    sweep and the partition both place references by this formula, so their counts agree.
+    binning (its vector form, ``kernels.bins.bin_index4``, on three axes at once) and the
+    partition both place references by this formula, so their counts agree.
 
     The clamp is done on the float before the cast: converting NaN or a float beyond the int64
     range is undefined in LLVM (``fptosi`` gives poison), and huge or non-finite coordinates
@@ -409,13 +411,6 @@ def chop_into_bins8(vertices, faces, fc, a, f, x, la, lb, lc, ha, hb, hc, planes
             _upper_bins(bins, off + 5 * bstride, ok, bc1)
 
 
-@inline
-def spatial_bin4(v, org4, inv4, last4):
-    """:func:`spatial_bin` of the lanes of ``v`` (one coordinate per axis): the same clamp in float
-    (a NaN to 0) before the conversion."""
-    return vtoint(vmin(vmax(vmul(vsub(v, org4), inv4), splat4f(np.float32(0))), last4))
-
-
 @kernel
 def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb, sscratch, fmask):
     """Bin rows ``[b, e)`` into ``sb`` equal spatial bins over the node box on every axis of
@@ -451,25 +446,26 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
         planes[a, 0] = node_lo[a]
         planes[a, sb] = node_hi[a]
     last = sb - 1
-    use0, use1, use2 = axes[0, 2] != 0, axes[1, 2] != 0, axes[2, 2] != 0
-    org4 = vset(vset(vset(splat4f(np.float32(0)), 0, axes[0, 0]), 1, axes[1, 0]), 2, axes[2, 0])
-    inv4 = vset(vset(vset(splat4f(np.float32(0)), 0, axes[0, 1]), 1, axes[1, 1]), 2, axes[2, 1])
+    # the bin formula of spatial_bin on all three axes at once (kernels.bins.bin_index4: the same
+    # clamp in float before the conversion); an axis that is not binned has origin and scale 0
+    org4 = coords4(axes.T, 0)
+    inv4 = coords4(axes.T, 1)
     last4 = splat4f(np.float32(last))
-    zero4 = splat4f(np.float32(0))
     for i in range(b, e):
         lo4 = coords4(lower, i)
         hi4 = coords4(upper, i)
-        f4 = spatial_bin4(lo4, org4, inv4, last4)
-        x4 = vmax(spatial_bin4(hi4, org4, inv4, last4), f4)
-        row = vconcat(vsub(zero4, lo4), hi4)
+        f4 = bin_index4(lo4, org4, inv4, last4)
+        x4 = vmax(bin_index4(hi4, org4, inv4, last4), f4)
+        row = ref_row(lo4, hi4)
         for a in range(3):
-            if not (use0 if a == 0 else (use1 if a == 1 else use2)):
+            if axes[a, 2] == 0:
                 continue
             f = vget(f4, a)
             x = vget(x4, a)
             n_in[a, f] += 1
             n_out[a, x] += 1
-            if f == x:
+            if f == x:  # (written out: the same store through kernels.bins.grow_row ran this loop
+                #            2.6x slower, 4.4 -> 11.4 ms on Breakfast Room's root)
                 off = (a * singles.shape[1] + f) * 8
                 store8f(singles, off, vmax(load8f(singles, off), row))
             else:  # the reference spans several bins; coordinates permuted, the axis first
@@ -792,10 +788,8 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
     accumulate_xyz_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n)
     axis, split_bin, obj_cost = sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child_rows)
     if axis >= 0:
-        for sd in range(2):
-            for k in range(3):
-                child[sd, k] = -child_rows[sd, k]
-                child[sd, 3 + k] = child_rows[sd, 4 + k]
+        box_from_row(child_rows[0], child[0])
+        box_from_row(child_rows[1], child[1])
     # 2. spatial split where the object split's children overlap
     if axis >= 0:
         overlap = half_area(max(child[0, 0], child[1, 0]), max(child[0, 1], child[1, 1]),

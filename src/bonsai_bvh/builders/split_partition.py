@@ -69,8 +69,8 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import accumulate_xyz_bins, clear_row_bins, coords4
-from ..kernels.simd import splat4f, splat8f, vconcat, vget, vmax, vsub
+from ..kernels.bins import accumulate_xyz_bins, box_from_row, clear_row_bins, coords4, ref_row
+from ..kernels.simd import splat8f, vget, vmax
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
@@ -142,7 +142,6 @@ def evaluate_plane(lower, upper, face, vertices, faces, b, n, axis, plane2, mode
     n_two = 0
     n_huge = 0
     h_two = h_right = 0
-    zero4 = splat4f(np.float32(0))
     acc_l = splat8f(-INF32)
     acc_r = splat8f(-INF32)
     for r in range(b, b + n):
@@ -195,10 +194,10 @@ def evaluate_plane(lower, upper, face, vertices, faces, b, n, axis, plane2, mode
                 grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
                 n_sr += 1
         elif left_side:  # the disjoint sets' boxes grow in registers (rows -lower, upper)
-            acc_l = vmax(acc_l, vconcat(vsub(zero4, coords4(lower, r)), coords4(upper, r)))
+            acc_l = vmax(acc_l, ref_row(coords4(lower, r), coords4(upper, r)))
             n_dl += 1
         else:
-            acc_r = vmax(acc_r, vconcat(vsub(zero4, coords4(lower, r)), coords4(upper, r)))
+            acc_r = vmax(acc_r, ref_row(coords4(lower, r), coords4(upper, r)))
             n_dr += 1
     grow_box(dl, -vget(acc_l, 0), -vget(acc_l, 1), -vget(acc_l, 2), vget(acc_l, 4), vget(acc_l, 5), vget(acc_l, 6))
     grow_box(dr, -vget(acc_r, 0), -vget(acc_r, 1), -vget(acc_r, 2), vget(acc_r, 4), vget(acc_r, 5), vget(acc_r, 6))
@@ -355,9 +354,7 @@ def object_plane(lower, upper, b, n, cb, k):
         if not ext > 0:
             continue
         for j in range(k):
-            for c in range(3):
-                bins[j, c] = -rows[a, j, c]
-                bins[j, 3 + c] = rows[a, j, 4 + c]
+            box_from_row(rows[a, j], bins[j])
         for j in range(1, k):  # boundary j: bins [0, j) left
             clear_bounds(lb)
             clear_bounds(rb)

@@ -155,6 +155,31 @@ def bin_index(c, cmin, scale, nb):
 
 
 @inline
+def grow_row(arr, off, row):
+    """The row ``arr.flat[off : off + 8]`` grown by the box ``row``: one vector maximum."""
+    store8f(arr, off, vmax(load8f(arr, off), row))
+
+
+@inline
+def add_to_bins(bins, bins_n, row, j, use0, use1, use2):
+    """Count the reference ``row`` into bin ``j[a]`` (an int vector) of every used axis ``a`` and
+    grow that bin by it."""
+    stride = bins.shape[1]
+    if use0:
+        k = vget(j, 0)
+        bins_n[0, k] += 1
+        grow_row(bins, k * ROW, row)
+    if use1:
+        k = vget(j, 1)
+        bins_n[1, k] += 1
+        grow_row(bins, (stride + k) * ROW, row)
+    if use2:
+        k = vget(j, 2)
+        bins_n[2, k] += 1
+        grow_row(bins, (2 * stride + k) * ROW, row)
+
+
+@inline
 def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
     """Add rows ``[b, e)`` to the bins of every axis with a non-zero scale (cleared or holding
     earlier rows)."""
@@ -163,20 +188,8 @@ def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
     top4 = splat4f(np.float32(nb - 1))
     use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
     for i in range(b, e):
-        row = load8f(rows, ROW * i)
         j = bin_index4(centroid4(rows, i), cmin4, scale4, top4)
-        if use0:
-            k = vget(j, 0)
-            bins_n[0, k] += 1
-            store8f(bins, (0 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (0 * bins.shape[1] + k) * ROW), row))
-        if use1:
-            k = vget(j, 1)
-            bins_n[1, k] += 1
-            store8f(bins, (1 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (1 * bins.shape[1] + k) * ROW), row))
-        if use2:
-            k = vget(j, 2)
-            bins_n[2, k] += 1
-            store8f(bins, (2 * bins.shape[1] + k) * ROW, vmax(load8f(bins, (2 * bins.shape[1] + k) * ROW), row))
+        add_to_bins(bins, bins_n, load8f(rows, ROW * i), j, use0, use1, use2)
 
 
 @inline
@@ -184,6 +197,21 @@ def coords4(a, i):
     """Row ``i`` of an ``(n, 3)`` float32 array in lanes 0-2 (lane 3 zero), without reading past the
     row (a 4-lane load of the last row would)."""
     return vset(vset(vset(splat4f(F0), 0, a[i, 0]), 1, a[i, 1]), 2, a[i, 2])
+
+
+@inline
+def ref_row(lo, hi):
+    """The row ``-lower xyz, 0, upper xyz, 0`` of the box whose corners are lanes 0-2 of ``lo`` and
+    ``hi`` (lane 3 zero)."""
+    return vconcat(vsub(splat4f(F0), lo), hi)
+
+
+@inline
+def box_from_row(row, box):
+    """``box`` (6 floats: lower xyz, upper xyz) = the box of the 8-float ``row``."""
+    for c in range(3):
+        box[c] = -row[c]
+        box[3 + c] = row[4 + c]
 
 
 @inline
@@ -195,26 +223,12 @@ def accumulate_xyz_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
     cmin4 = load4f(cb, 0)
     scale4 = load4f(scales, 0)  # scales has 4 entries, the last 0
     top4 = splat4f(np.float32(nb - 1))
-    zero4 = splat4f(F0)
     use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
-    stride = bins.shape[1]
     for i in range(b, e):
         lo = coords4(lower, i)
         hi = coords4(upper, i)
-        row = vconcat(vsub(zero4, lo), hi)
         j = bin_index4(vadd(lo, hi), cmin4, scale4, top4)
-        if use0:
-            k = vget(j, 0)
-            bins_n[0, k] += 1
-            store8f(bins, k * ROW, vmax(load8f(bins, k * ROW), row))
-        if use1:
-            k = vget(j, 1)
-            bins_n[1, k] += 1
-            store8f(bins, (stride + k) * ROW, vmax(load8f(bins, (stride + k) * ROW), row))
-        if use2:
-            k = vget(j, 2)
-            bins_n[2, k] += 1
-            store8f(bins, (2 * stride + k) * ROW, vmax(load8f(bins, (2 * stride + k) * ROW), row))
+        add_to_bins(bins, bins_n, ref_row(lo, hi), j, use0, use1, use2)
 
 
 @inline
