@@ -14,6 +14,9 @@ first run compiles its kernels (minutes). It checks that both versions build the
 
     python benchmarks/ab.py HEAD WORKTREE ../shared/scenes/breakfast_room.ply.gz \\
         --methods binned,bonsai --threads 1,2 --rounds 7
+
+``--trace`` times the traces of both versions' trees instead (the benchmark's ray sets, hits
+required equal), alternating in the same way.
 """
 
 from __future__ import annotations
@@ -87,6 +90,42 @@ def _same_tree(a, b) -> bool:
     return all(x.shape == y.shape and np.array_equal(x, y) for x, y in pairs)
 
 
+def _trace_pairs(A, B, mesh, path, args) -> int:
+    """Paired trace timings of A's and B's trees (each version traces its own tree of the same
+    rays); returns the number of ray sets whose hits differ."""
+    rays = importlib.import_module(A.__name__ + ".bench.suite").make_rays(mesh, args.size, 0.1)
+    bad = 0
+    for method in args.methods.split(","):
+        for th in [int(t) for t in args.threads.split(",")]:
+            trees = {k: m.build(mesh.vertices, mesh.faces, method=method, n_threads=th) for k, m in (("A", A), ("B", B))}
+            for t in trees.values():
+                t.prepare()
+            for name in ("primary", "ao", "diffuse"):
+                o, d, tmax = rays[name]
+                kinds = {"closest": lambda t: t.intersect(o, d, t_max=tmax, n_threads=th),
+                         "any": lambda t: t.occluded(o, d, t_max=tmax, n_threads=th)}
+                if name == "primary":
+                    kinds["packets"] = lambda t: t.intersect(o, d, t_max=tmax, n_threads=th, packets=True)
+                for kind, fn in kinds.items():
+                    ra, rb = fn(trees["A"]), fn(trees["B"])
+                    same = (np.array_equal(ra, rb) if kind == "any" else
+                            np.array_equal(ra.t, rb.t) and np.array_equal(ra.face, rb.face))
+                    if not same:
+                        print(f"{path}: {method}: {name} {kind}: the two versions hit differently", flush=True)
+                        bad += 1
+                    ts = {"A": [], "B": []}
+                    for r in range(args.rounds):
+                        for key in (("A", "B") if r % 2 == 0 else ("B", "A")):
+                            t0 = time.perf_counter()
+                            fn(trees[key])
+                            ts[key].append(time.perf_counter() - t0)
+                    a, b = np.array(ts["A"]), np.array(ts["B"])
+                    print(f"{Path(path).name[:22]:22s} {method:8s} {th}T  {name:8s} {kind:8s} A {len(o) / np.median(a) / 1e6:6.2f}"
+                          f"  B {len(o) / np.median(b) / 1e6:6.2f} Mrays/s  B/A time paired median {np.median(b / a):.3f}",
+                          flush=True)
+    return bad
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("a", help="git ref of version A, or WORKTREE")
@@ -96,6 +135,10 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", default="2", help="comma-separated thread counts")
     ap.add_argument("--rounds", type=int, default=7, help="timed rounds (after one warm-up round)")
     ap.add_argument("--no-check", action="store_true", help="do not require equal trees")
+    ap.add_argument("--trace", action="store_true",
+                    help="time the traces instead of the builds: the benchmark's primary, AO and diffuse rays "
+                         "(closest and any hit; primary also in packets), hits required equal")
+    ap.add_argument("--size", type=int, default=512, help="--trace: primary rays size x size (default 512)")
     args = ap.parse_args(argv)
     A, name_a = load_version(args.a)
     B, name_b = load_version(args.b)
@@ -103,6 +146,9 @@ def main(argv=None) -> int:
     bad = 0
     for path in args.scenes:
         mesh = importlib.import_module(name_a + ".io").load_mesh(path)
+        if args.trace:
+            bad += _trace_pairs(A, B, mesh, path, args)
+            continue
         for method in args.methods.split(","):
             for th in [int(t) for t in args.threads.split(",")]:
                 ts = {"A": [], "B": []}

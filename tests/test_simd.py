@@ -284,3 +284,43 @@ def test_prefetch_changes_nothing_and_compiles_to_a_prefetch():
         assert re.search(r"\bprefetcht0\b", asm)
     elif platform.machine() in ("arm64", "aarch64"):
         assert re.search(r"\bprfm\b", asm)
+
+
+@njit(cache=False)
+def _grow_bins(rows, idx, bins, masks):
+    """Bins grown as the builders grow them: ``store(vmax(load p, row), p)``, and lane-wise
+    through ``vselect`` (the SBVH's chop)."""
+    for i in range(idx.shape[0]):
+        off = 8 * idx[i]
+        row = S.load8f(rows, 8 * i)
+        S.store8f(bins[0], off, S.vmax(S.load8f(bins[0], off), row))
+        old = S.load8f(bins[1], off)
+        S.store8f(bins[1], off, S.vselect(masks[i], S.vmin(old, row), old))
+
+
+_MASKED_STORE = re.compile(r"maskmov|\bvmov\w*\s+%[xyz]mm\d+,\s*[^%\s]*\([^)]*\)\s*\{%k\d\}")
+
+
+def test_bin_updates_are_plain_stores():
+    """A bin grown by ``store(select(m, x, load p), p)`` stays a load, a blend and a store: LLVM
+    22 folds that pattern into a masked store, ``vmaskmovps`` on AVX2, which is microcoded on AMD
+    Zen 1-3 and blocks store forwarding (the binned build ran 2.2x slower for it on a Zen 3).
+    ``kernels/simd.py`` stores volatile to keep it out; the values are numpy's."""
+    rng = np.random.default_rng(6)
+    n, nb = 500, 7
+    rows = rng.standard_normal((n, 8)).astype(np.float32)
+    idx = rng.integers(0, nb, n)
+    masks = rng.integers(0, 256, n)
+    bins = np.zeros((2, nb, 8), np.float32)
+    bins[0], bins[1] = -np.inf, np.inf
+    _grow_bins(rows, idx, bins, masks)
+    want = np.zeros_like(bins)
+    want[0], want[1] = -np.inf, np.inf
+    lanes = (masks[:, None] >> np.arange(8)) & 1 == 1
+    for i in range(n):
+        want[0, idx[i]] = np.maximum(want[0, idx[i]], rows[i])
+        want[1, idx[i]] = np.where(lanes[i], np.minimum(want[1, idx[i]], rows[i]), want[1, idx[i]])
+    np.testing.assert_array_equal(bins, want)
+    if platform.machine() in ("x86_64", "AMD64"):
+        asm = _grow_bins.inspect_asm(_grow_bins.signatures[0])
+        assert not _MASKED_STORE.search(asm), _MASKED_STORE.search(asm).group(0)

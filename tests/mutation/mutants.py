@@ -184,6 +184,11 @@ MUTANTS = [
     Mutant("sweep area from the wrong lanes", "kernels/simd.py",
            (("        dz = builder.fadd(lane[6], lane[2])", "        dz = builder.fadd(lane[6], lane[1])"),),
            tests=["tests/test_simd.py"] + BUILD, why="the sweep's areas are wrong (the pins)"),
+    Mutant("vector stores folded into masked stores", "kernels/simd.py",
+           (("    st = _VolatileStore(builder.block, val, ptr)", "    st = ir.instructions.StoreInstr(builder.block, val, ptr)"),),
+           tests=["tests/test_simd.py"],
+           why="same values, but every bin update becomes vmaskmovps on AVX2 (2x slower binned build on a "
+               "Zen 3): the assembly check on x86-64"),
     Mutant("sweep counts one reference too many", "builders/sweep.py",
            (("        cost = areas[uk - U(1)] * np.float32(k - b) + ", "        cost = areas[uk - U(1)] * np.float32(k - b + 1) + "),),
            tests=BUILD, why="SAH of the sweep's splits miscounted (the pins)"),
