@@ -464,8 +464,8 @@ def spatial_bins(lower, upper, face, faces, vertices, b, e, node_lo, node_hi, sb
             x = vget(x4, a)
             n_in[a, f] += 1
             n_out[a, x] += 1
-            if f == x:  # (written out: the same store through kernels.bins.grow_row ran this loop
-                #            2.6x slower, 4.4 -> 11.4 ms on Breakfast Room's root)
+            if f == x:  # (written out: through kernels.bins.grow_row the SBVH was 1.0-1.03x slower
+                #            with simd's volatile stores, 2.6x before them: the masked-store fold)
                 off = (a * singles.shape[1] + f) * 8
                 store8f(singles, off, vmax(load8f(singles, off), row))
             else:  # the reference spans several bins; coordinates permuted, the axis first
