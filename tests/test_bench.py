@@ -4,6 +4,7 @@ compared, memory measured in a child process, JSON and tables written."""
 from __future__ import annotations
 
 import json
+import platform
 
 import numpy as np
 import pytest
@@ -69,6 +70,8 @@ def test_bench_command(scene_file, tmp_path, capsys):
     assert "binned" in text and "nosuchpeer skipped" in text
     data = json.loads((out / "bench.json").read_text())
     assert data["machine"]["cores"] >= 1 and data["scenes"][0]["skipped_peers"]["nosuchpeer"]
+    if platform.machine() in ("x86_64", "AMD64"):  # which vector code the kernels were compiled to
+        assert data["machine"]["vector_isa"] in ("avx512", "avx2", "sse") and data["machine"]["cpu_llvm"]
     pytest.importorskip("matplotlib")
     assert (out / "mixed_build_vs_trace.png").exists()
     assert main(["bench", str(tmp_path / "none.obj"), "--no-memory"]) == 2

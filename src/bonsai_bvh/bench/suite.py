@@ -47,6 +47,26 @@ from ..rays import random_rays, secondary_rays
 RAY_SETS = ("primary", "ao", "diffuse")
 
 
+def _vector_isa() -> dict:
+    """The CPU as LLVM (so Numba) compiles for it: ``cpu_llvm`` (e.g. ``znver3``) and the widest
+    vector extension, ``vector_isa`` (``avx512`` / ``avx2`` / ``sse`` on x86-64, ``neon`` / ``sve``
+    on arm64). The same kernels run at different speeds relative to Embree on AVX2 and AVX-512
+    (masked stores, for one, cost very different amounts): a run says which it had."""
+    try:
+        import llvmlite.binding as llvm
+
+        name = llvm.get_host_cpu_name()
+        feats = llvm.get_host_cpu_features()
+    except Exception:  # an llvmlite without these
+        return {"cpu_llvm": None, "vector_isa": None}
+    isa = None
+    for feat, label in (("avx512f", "avx512"), ("avx2", "avx2"), ("sse2", "sse"), ("sve", "sve"), ("neon", "neon")):
+        if feats.get(feat, False):
+            isa = label
+            break
+    return {"cpu_llvm": name, "vector_isa": isa}
+
+
 def machine() -> dict:
     """What the numbers came from."""
     import numba
@@ -64,7 +84,7 @@ def machine() -> dict:
         mem = int(Path("/proc/meminfo").read_text().split()[1]) * 1024
     except (OSError, ValueError, IndexError):
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "memory_bytes": mem, "python": platform.python_version(),
+    return {"cpu": cpu, **_vector_isa(), "cores": os.cpu_count(), "memory_bytes": mem, "python": platform.python_version(),
             "numpy": np.__version__, "numba": numba.__version__, "numba_threads": numba.config.NUMBA_NUM_THREADS,
             "platform": platform.platform(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
