@@ -84,8 +84,8 @@ def prepare_kernels(methods, stream=None) -> tuple[float, int]:
     from .api import build
 
     stream = stream or sys.stderr
-    print("Preparing the Numba kernels (a fresh install compiles them once, about three minutes on 2 cores; later runs "
-          "load them from the cache)...", file=stream, flush=True)
+    print("Preparing the Numba kernels (a fresh install compiles them once, three to five minutes on 2 cores; "
+          "later runs load them from the cache)...", file=stream, flush=True)
     t0 = time.perf_counter()
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1]], np.float32)
     f = np.array([[0, 1, 2], [1, 3, 2]], np.int32)
