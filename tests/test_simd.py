@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from numba import njit
 
+from bonsai_bvh.builders.sbvh import _lower_bins
 from bonsai_bvh.kernels import simd as S
+from bonsai_bvh.kernels.bins import grow_row
 
 SPECIAL = np.array([0.0, -0.0, 1.5, -2.25, np.inf, -np.inf, np.nan, 3e38, -1e-40, 7.0], np.float32)
 
@@ -288,14 +290,14 @@ def test_prefetch_changes_nothing_and_compiles_to_a_prefetch():
 
 @njit(cache=False)
 def _grow_bins(rows, idx, bins, masks):
-    """Bins grown as the builders grow them: ``store(vmax(load p, row), p)``, and lane-wise
-    through ``vselect`` (the SBVH's chop)."""
+    """Bins grown by the builders' own helpers: ``kernels.bins.grow_row`` (one vector maximum, as
+    the binned bins and the SBVH's single-bin rows) and ``sbvh._lower_bins`` (lane-wise through
+    ``vselect``, as the vector chop)."""
     for i in range(idx.shape[0]):
         off = 8 * idx[i]
         row = S.load8f(rows, 8 * i)
-        S.store8f(bins[0], off, S.vmax(S.load8f(bins[0], off), row))
-        old = S.load8f(bins[1], off)
-        S.store8f(bins[1], off, S.vselect(masks[i], S.vmin(old, row), old))
+        grow_row(bins[0], off, row)
+        _lower_bins(bins[1], off, masks[i], row)
 
 
 _MASKED_STORE = re.compile(r"maskmov|\bvmov\w*\s+%[xyz]mm\d+,\s*[^%\s]*\([^)]*\)\s*\{%k\d\}")
@@ -304,8 +306,8 @@ _MASKED_STORE = re.compile(r"maskmov|\bvmov\w*\s+%[xyz]mm\d+,\s*[^%\s]*\([^)]*\)
 def test_bin_updates_are_plain_stores():
     """A bin grown by ``store(select(m, x, load p), p)`` stays a load, a blend and a store: LLVM
     22 folds that pattern into a masked store, ``vmaskmovps`` on AVX2, which is microcoded on AMD
-    Zen 1-3 and blocks store forwarding (the binned build ran 2.2x slower for it on a Zen 3).
-    ``kernels/simd.py`` stores volatile to keep it out; the values are numpy's."""
+    Zen 1-3 and blocks store forwarding (``kernels/simd.py``'s volatile stores keep it out). The
+    values are numpy's."""
     rng = np.random.default_rng(6)
     n, nb = 500, 7
     rows = rng.standard_normal((n, 8)).astype(np.float32)

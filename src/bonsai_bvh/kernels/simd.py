@@ -111,13 +111,11 @@ def _store_exact(builder, val, ptr):
     (``store(vmax(load p, row), p)``) and every lane-wise update through ``vselect``. On AVX2 that
     is ``vmaskmovps``: microcoded on AMD Zen 1-3 and never forwarded to the next load of the same
     bin (llvm-project issue #213195; the fix, PR #214187, is newer than Numba's LLVM). A volatile
-    store is exempt from the fold and otherwise the same instruction. On a Zen 3 with AVX2 the
-    binned build's bin loop ran 2.2x faster for it.
+    store is exempt from the fold and otherwise the same instruction (what it bought: CHANGELOG).
     """
     st = _VolatileStore(builder.block, val, ptr)
     st.align = 4
     builder._insert(st)
-    return st
 
 
 def _make_store(vt: Vec):
