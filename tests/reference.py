@@ -21,6 +21,8 @@ Two references answer two different questions:
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -51,9 +53,15 @@ def _exhaustive(tri, org, dirs, t_min, t_max, any_hit, out_t, out_f, out_u, out_
         out_v[i] = best_v
 
 
+def _writable(x, dtype) -> np.ndarray:
+    """A fresh C-contiguous writable copy: the kernel then sees one array type whatever it is given
+    (a read-only or strided input would compile another specialisation of ``_exhaustive``)."""
+    return np.array(x, dtype, order="C", copy=True)
+
+
 def _bounds(x, n, default):
     x = np.asarray(default if x is None else x, np.float32)
-    return np.ascontiguousarray(np.broadcast_to(x, (n,)), np.float32)
+    return _writable(np.broadcast_to(x, (n,)), np.float32)
 
 
 def brute_force_closest(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
@@ -62,15 +70,24 @@ def brute_force_closest(vertices, faces, origins, directions, t_min=0.0, t_max=n
     Returns ``(t, face, u, v)``: ``t (n,) float32`` (inf for a miss), ``face (n,) int32`` (-1),
     ``u, v (n,) float32`` (0 for a miss). Ties in ``t`` go to the smallest face id.
     """
-    v = np.ascontiguousarray(vertices, np.float32)
-    f = np.ascontiguousarray(faces, np.int32)
-    tri = leaf_triangles(v, f, np.arange(len(f), dtype=np.int32))
-    o = np.ascontiguousarray(origins, np.float32)
-    d = np.ascontiguousarray(directions, np.float32)
+    v = _writable(vertices, np.float32)
+    f = _writable(faces, np.int32)
+    tri = _writable(leaf_triangles(v, f, np.arange(len(f), dtype=np.int32)), np.float32)
+    o = _writable(origins, np.float32).reshape(-1, 3)
+    d = _writable(directions, np.float32).reshape(-1, 3)
     n = len(o)
     out = (np.empty(n, np.float32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
     _exhaustive(tri, o, d, _bounds(t_min, n, 0.0), _bounds(t_max, n, np.inf), False, *out)
     return out
+
+
+class RefHits(NamedTuple):
+    """The oracle's ``(t, face, u, v)`` with the field names of ``Hits``, for the float64 checks."""
+
+    t: np.ndarray
+    face: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
 
 
 def brute_force_any(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
@@ -78,15 +95,20 @@ def brute_force_any(vertices, faces, origins, directions, t_min=0.0, t_max=np.in
     return brute_force_closest(vertices, faces, origins, directions, t_min, t_max)[1] >= 0
 
 
+def assert_exact(hits, ref, msg=""):
+    """The BVH's ``hits`` equal the oracle's ``ref = (t, face, u, v)`` bit for bit."""
+    np.testing.assert_array_equal(hits.face, ref[1], err_msg=msg)
+    np.testing.assert_array_equal(hits.t, ref[0], err_msg=msg)
+    np.testing.assert_array_equal(hits.u, ref[2], err_msg=msg)
+    np.testing.assert_array_equal(hits.v, ref[3], err_msg=msg)
+
+
 def assert_hits_match(hits, ref, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, exact=True):
     """The BVH's ``hits`` equal the oracle's ``ref = (t, face, u, v)`` bit for bit, and are right
     by the float64 reference. (``exact`` is kept for old call sites and must be True: a correct
     traversal never differs from the oracle.)"""
     assert exact, "hits are compared exactly"
-    np.testing.assert_array_equal(hits.face, ref[1])
-    np.testing.assert_array_equal(hits.t, ref[0])
-    np.testing.assert_array_equal(hits.u, ref[2])
-    np.testing.assert_array_equal(hits.v, ref[3])
+    assert_exact(hits, ref)
     check_hits_float64(hits, vertices, faces, origins, directions, t_min, t_max)
 
 
@@ -107,30 +129,48 @@ class Float64Hits:
         self.clear_hit, self.clear_miss, self.t, self.t_tol = clear_hit, clear_miss, t, t_tol
 
 
-def float64_hits(tri64, o, d):
+def _cross(a, b):
+    """Row-wise cross product of ``(F, 3)`` float64 arrays (``np.cross`` without its axis shuffling)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], 1)
+
+
+def _norm(x):
+    return np.sqrt(np.einsum("ij,ij->i", x, x))
+
+
+def triangle_normals(tri64):
+    """``(n, |n|)`` of the triangles ``tri64 (F, 3, 3) float64``: the unnormalised normal
+    ``(b - a) x (c - a)`` and its length, which do not depend on the ray (for :func:`float64_hits`)."""
+    n = _cross(tri64[:, 1] - tri64[:, 0], tri64[:, 2] - tri64[:, 0])
+    return n, _norm(n)
+
+
+def float64_hits(tri64, o, d, normals=None):
     """Classify one ray against the triangles ``tri64 (F, 3, 3) float64``.
 
     Returns a :class:`Float64Hits` with ``clear_hit, clear_miss (F,) bool`` (neither: the ray
     passes within ``EDGE_TOL`` of an edge or a vertex, lies in the plane, or the triangle is
     degenerate), ``t (F,)`` the plane crossing (``nan`` where parallel) and ``t_tol (F,)``.
+    ``normals`` is ``triangle_normals(tri64)`` when the caller classifies many rays.
     """
     o = np.asarray(o, np.float64)
     d = np.asarray(d, np.float64)
     a = tri64 - o  # (F, 3, 3): vertices relative to the origin
     a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
     # signed volume of (o, o + d, edge j-k) for the edge opposite vertex i
-    s0 = np.cross(a1, a2) @ d
-    s1 = np.cross(a2, a0) @ d
-    s2 = np.cross(a0, a1) @ d
-    r0, r1, r2 = (np.linalg.norm(x, axis=1) for x in (a0, a1, a2))
-    dn = float(np.linalg.norm(d))
+    s0 = _cross(a1, a2) @ d
+    s1 = _cross(a2, a0) @ d
+    s2 = _cross(a0, a1) @ d
+    r0, r1, r2 = _norm(a0), _norm(a1), _norm(a2)
+    dn = float(np.sqrt(d @ d))
     scale = np.stack([r1 * r2, r2 * r0, r0 * r1], 1) * dn
     s = np.stack([s0, s1, s2], 1)
     pos = s > EDGE_TOL * scale
     neg = s < -EDGE_TOL * scale
-    n = np.cross(a1 - a0, a2 - a0)
+    n, nn = triangle_normals(tri64) if normals is None else normals
     den = n @ d
-    nn = np.linalg.norm(n, axis=1)
     grazing = np.abs(den) <= EDGE_TOL * nn * dn  # in (or nearly in) the plane
     clear_hit = (pos.all(1) | neg.all(1)) & ~grazing & (nn > 0)
     clear_miss = pos.any(1) & neg.any(1)
@@ -144,46 +184,63 @@ def _per_ray(x, n):
     return np.broadcast_to(np.asarray(x, np.float64), (n,))
 
 
-def check_hits_float64(hits, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
-    """Assert that closest ``hits`` are right by the float64 reference (with its tolerances)."""
+def _check_closest(i, ref, g, t, lo, hi):
+    """Closest hit ``(face g, t)`` of ray ``i`` against its float64 classification ``ref``."""
+    inside = (ref.t - ref.t_tol >= lo) & (ref.t + ref.t_tol <= hi)  # clearly in the interval
+    if g >= 0:
+        assert lo <= t <= hi, f"ray {i}: t = {t} outside [{lo}, {hi}]"
+        assert not ref.clear_miss[g], f"ray {i}: face {g} is returned but the ray clearly misses it"
+        if np.isfinite(ref.t[g]):
+            assert abs(t - ref.t[g]) <= ref.t_tol[g], (
+                f"ray {i}: face {g} at t = {t}, float64 says {ref.t[g]} (tolerance {ref.t_tol[g]})")
+        nearer = ref.clear_hit & inside & (ref.t + ref.t_tol < t)
+        assert not nearer.any(), (f"ray {i}: face {int(np.flatnonzero(nearer)[0])} is clearly hit at "
+                                  f"t = {ref.t[nearer][0]}, nearer than face {g} at {t}")
+    else:
+        missed = ref.clear_hit & inside
+        assert not missed.any(), (f"ray {i}: a miss, but face {int(np.flatnonzero(missed)[0])} is clearly hit "
+                                  f"at t = {ref.t[missed][0]}")
+
+
+def _check_any(i, ref, occluded, lo, hi):
+    """Any-hit answer ``occluded`` of ray ``i`` against its float64 classification ``ref``."""
+    inside = (ref.t - ref.t_tol >= lo) & (ref.t + ref.t_tol <= hi)
+    outside = (ref.t + ref.t_tol < lo) | (ref.t - ref.t_tol > hi)
+    if (ref.clear_hit & inside).any():
+        assert occluded, f"ray {i}: not occluded, but a face is clearly hit inside the interval"
+    elif (ref.clear_miss | outside).all():
+        assert not occluded, f"ray {i}: occluded, but every face is clearly missed or outside the interval"
+
+
+def check_float64(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf, *, hits=None, occluded=None):
+    """Assert that closest ``hits`` (with ``t`` and ``face``) and any-hit answers ``occluded (n,)
+    bool`` (either may be None) are right by the float64 reference, classifying each ray once.
+
+    Closest hits: the face returned is not clearly missed, its ``t`` is inside ``[t_min, t_max]``
+    and within tolerance of the float64 plane crossing, and no face is clearly hit clearly inside
+    the interval and clearly nearer (for a miss: none is clearly hit inside it). Any hit: True
+    where some face is clearly hit clearly inside the interval, False where every face is clearly
+    missed or clearly outside it."""
     tri64 = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    normals = triangle_normals(tri64)
     n = len(origins)
     lo, hi = _per_ray(t_min, n), _per_ray(t_max, n)
     for i in range(n):
-        ref = float64_hits(tri64, origins[i], directions[i])
-        inside = (ref.t - ref.t_tol >= lo[i]) & (ref.t + ref.t_tol <= hi[i])  # clearly in the interval
-        g = int(hits.face[i])
-        t = float(hits.t[i])
-        if g >= 0:
-            assert lo[i] <= t <= hi[i], f"ray {i}: t = {t} outside [{lo[i]}, {hi[i]}]"
-            assert not ref.clear_miss[g], f"ray {i}: face {g} is returned but the ray clearly misses it"
-            if np.isfinite(ref.t[g]):
-                assert abs(t - ref.t[g]) <= ref.t_tol[g], (
-                    f"ray {i}: face {g} at t = {t}, float64 says {ref.t[g]} (tolerance {ref.t_tol[g]})")
-            nearer = ref.clear_hit & inside & (ref.t + ref.t_tol < t)
-            assert not nearer.any(), (f"ray {i}: face {int(np.flatnonzero(nearer)[0])} is clearly hit at "
-                                      f"t = {ref.t[nearer][0]}, nearer than face {g} at {t}")
-        else:
-            missed = ref.clear_hit & inside
-            assert not missed.any(), (f"ray {i}: a miss, but face {int(np.flatnonzero(missed)[0])} is clearly hit "
-                                      f"at t = {ref.t[missed][0]}")
+        ref = float64_hits(tri64, origins[i], directions[i], normals)
+        if hits is not None:
+            _check_closest(i, ref, int(hits.face[i]), float(hits.t[i]), lo[i], hi[i])
+        if occluded is not None:
+            _check_any(i, ref, bool(occluded[i]), lo[i], hi[i])
+
+
+def check_hits_float64(hits, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
+    """Assert that closest ``hits`` are right by the float64 reference (``check_float64``)."""
+    check_float64(vertices, faces, origins, directions, t_min, t_max, hits=hits)
 
 
 def check_any_float64(occluded, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
-    """Assert that any-hit results are right by the float64 reference: True where some face is
-    clearly hit clearly inside the interval, False where every face is clearly missed or clearly
-    outside it."""
-    tri64 = np.asarray(vertices, np.float64)[np.asarray(faces)]
-    n = len(origins)
-    lo, hi = _per_ray(t_min, n), _per_ray(t_max, n)
-    for i in range(n):
-        ref = float64_hits(tri64, origins[i], directions[i])
-        inside = (ref.t - ref.t_tol >= lo[i]) & (ref.t + ref.t_tol <= hi[i])
-        outside = (ref.t + ref.t_tol < lo[i]) | (ref.t - ref.t_tol > hi[i])
-        if (ref.clear_hit & inside).any():
-            assert occluded[i], f"ray {i}: not occluded, but a face is clearly hit inside the interval"
-        elif (ref.clear_miss | outside).all():
-            assert not occluded[i], f"ray {i}: occluded, but every face is clearly missed or outside the interval"
+    """Assert that any-hit results are right by the float64 reference (``check_float64``)."""
+    check_float64(vertices, faces, origins, directions, t_min, t_max, occluded=occluded)
 
 
 # ---------------------------------------------------------------- other references

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import grid_mesh, rays_at
-from reference import assert_hits_match, brute_force_closest, check_any_float64, moller_trumbore
+from reference import RefHits, assert_exact, brute_force_closest, check_float64, moller_trumbore
 
 import bonsai_bvh
 
@@ -14,12 +14,13 @@ METHODS = bonsai_bvh.methods()
 
 
 def check_exact(bvh, v, f, o, d):
+    """Hits and any-hit answers of every width equal the oracle's bit for bit, and the oracle's
+    are right by the float64 reference (checked once: every width returned the same arrays)."""
     ref = brute_force_closest(v, f, o, d)
     for width in (2, 4, 8):
-        assert_hits_match(bvh.intersect(o, d, width=width), ref, v, f, o, d)
-        occ = bvh.occluded(o, d, width=width)
-        np.testing.assert_array_equal(occ, ref[1] >= 0)
-    check_any_float64(occ, v, f, o, d)
+        assert_exact(bvh.intersect(o, d, width=width), ref, f"width {width}")
+        np.testing.assert_array_equal(bvh.occluded(o, d, width=width), ref[1] >= 0, err_msg=f"width {width}")
+    check_float64(v, f, o, d, hits=RefHits(*ref), occluded=ref[1] >= 0)
     return ref[1]
 
 

@@ -104,40 +104,48 @@ def _same_hits(a, b):
 
 
 # ---------------------------------------------------------------------------------------- rays
+# Each test computes its single-process answers first: the kernels are then compiled once, here,
+# and the workers load them from the disk cache instead of each compiling them again.
 def test_rays_bit_for_bit(client, soup_bvh):
     v = soup_bvh.vertices
     o, d = rays_at(v, 20_000, seed=2)
     tmax = np.random.default_rng(0).random(len(o)).astype(np.float32) * 30
+    ref_hits = soup_bvh.intersect(o, d, 0.0, tmax)
+    ref_w8, ref_one = soup_bvh.intersect(o, d, width=8), soup_bvh.intersect(o[0], d)
+    ref_occ, ref_count = soup_bvh.occluded(o, d, t_max=tmax), soup_bvh.count(o, d)
+    ref_all = soup_bvh.intersect_all(o, d)
     od, dd = da.from_array(o, chunks=(3000, 3)), da.from_array(d.astype(np.float64), chunks=(2000, 3))
     h = bd.intersect(soup_bvh, od, dd, 0.0, tmax)
     assert h.t.chunks == od.chunks[:1] and len(h) == len(o)
-    _same_hits(h.compute(), soup_bvh.intersect(o, d, 0.0, tmax))
-    _same_hits(bd.intersect(soup_bvh, o, d, chunk_size=4096, width=8, n_threads=1).compute(),
-               soup_bvh.intersect(o, d, width=8))
-    _same_hits(bd.intersect(soup_bvh, o[0], d, chunk_size=5000).compute(), soup_bvh.intersect(o[0], d))
-    assert np.array_equal(bd.occluded(soup_bvh, od, dd, t_max=tmax).compute(), soup_bvh.occluded(o, d, t_max=tmax))
-    assert np.array_equal(bd.count(soup_bvh, o, d, chunk_size=3000).compute(), soup_bvh.count(o, d))
+    _same_hits(h.compute(), ref_hits)
+    _same_hits(bd.intersect(soup_bvh, o, d, chunk_size=4096, width=8, n_threads=1).compute(), ref_w8)
+    _same_hits(bd.intersect(soup_bvh, o[0], d, chunk_size=5000).compute(), ref_one)
+    assert np.array_equal(bd.occluded(soup_bvh, od, dd, t_max=tmax).compute(), ref_occ)
+    assert np.array_equal(bd.count(soup_bvh, o, d, chunk_size=3000).compute(), ref_count)
     bag = bd.intersect_all(soup_bvh, od, dd)
     assert bag.npartitions == len(od.chunks[0])
-    merged, ref = bd.merge_all_hits(bag.compute()), soup_bvh.intersect_all(o, d)
+    merged = bd.merge_all_hits(bag.compute())
     for k in ("offsets",) + HIT_FIELDS:
-        assert np.array_equal(getattr(merged, k), getattr(ref, k)), k
+        assert np.array_equal(getattr(merged, k), getattr(ref_all, k)), k
 
 
 def test_points_bit_for_bit(client, closed_bvh):
     pts = np.random.default_rng(1).uniform(-1.3, 1.3, (12_000, 3))
     b = closed_bvh
-    for name in ("contains", "winding_number", "signed_distance"):
+    names = ("contains", "winding_number", "signed_distance")
+    refs = {name: getattr(b, name)(pts) for name in names}
+    ref_parity, ref_cp = b.contains(pts, method="parity"), b.closest_point(pts, 0.25)
+    for name in names:
         got = getattr(bd, name)(b, pts, chunk_size=2500).compute()
-        assert np.array_equal(got, getattr(b, name)(pts)), name
+        assert np.array_equal(got, refs[name]), name
     inside = bd.contains(b, da.from_array(pts, chunks=(5000, 3)), method="parity").compute()
-    assert np.array_equal(inside, b.contains(pts, method="parity"))
+    assert np.array_equal(inside, ref_parity)
     assert inside.mean() > 0.2  # the cube holds about (2 / 2.6)^3 of the points
-    cp, ref = bd.closest_point(b, pts, 0.25, chunk_size=2500), b.closest_point(pts, 0.25)
+    cp = bd.closest_point(b, pts, 0.25, chunk_size=2500)
     assert cp.point.shape == (len(pts), 3)
     got = cp.compute()
-    for k in ref._fields:
-        assert np.array_equal(getattr(got, k), getattr(ref, k), equal_nan=True), k
+    for k in ref_cp._fields:
+        assert np.array_equal(getattr(got, k), getattr(ref_cp, k), equal_nan=True), k
 
 
 def _count_unpickles():

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import scene_path
-from reference import assert_hits_match, brute_force_closest, check_any_float64
+from reference import RefHits, brute_force_closest, check_float64
 
 import bonsai_bvh
 from bonsai_bvh.rays import frame_scene, random_rays
@@ -33,14 +33,8 @@ def scene(request):
     d = np.concatenate([d[pick], rd])
     ref = brute_force_closest(mesh.vertices, mesh.faces, o, d)
     # the float64 check of the oracle itself, once per scene (it is the slow part)
-    assert_hits_match(_Hits(*ref), ref, mesh.vertices, mesh.faces, o, d)
-    check_any_float64(ref[1] >= 0, mesh.vertices, mesh.faces, o, d)
+    check_float64(mesh.vertices, mesh.faces, o, d, hits=RefHits(*ref), occluded=ref[1] >= 0)
     return mesh, o, d, ref
-
-
-class _Hits:
-    def __init__(self, t, face, u, v):
-        self.t, self.face, self.u, self.v = t, face, u, v
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -45,6 +45,16 @@ def _as_real_array(a, name: str) -> np.ndarray:
     return arr
 
 
+def c_array(arr, dtype) -> np.ndarray:
+    """``arr`` as a C-contiguous, writable array of ``dtype``, copied only when it is not one.
+
+    Writable as well: Numba compiles a kernel again for a read-only array (a BVH's own
+    ``vertices``, a memory-mapped file, a broadcast row), minutes for the tracers, while the copy
+    costs a pass over the input."""
+    out = np.ascontiguousarray(arr, dtype=dtype)
+    return out if out.flags.writeable else out.copy()
+
+
 def as_vertices(vertices, name: str = "vertices", check_finite: bool = True) -> np.ndarray:
     """Return ``vertices`` as a C-contiguous ``(V, 3)`` float32 array.
 
@@ -62,7 +72,7 @@ def as_vertices(vertices, name: str = "vertices", check_finite: bool = True) -> 
     if arr.shape[0] == 0:
         raise ValueError(f"{name} is empty: got shape {arr.shape}")
     with np.errstate(over="ignore", invalid="ignore"):
-        out = np.ascontiguousarray(arr, dtype=np.float32)
+        out = c_array(arr, np.float32)
     if check_finite:
         check_coordinates(out, arr, name)
     return out
@@ -113,7 +123,7 @@ def as_faces(faces, n_vertices: int, name: str = "faces") -> np.ndarray:
         raise ValueError(
             f"{name} index out of range: row {row} is {arr[row].tolist()}, valid indices are 0..{n_vertices - 1}"
         )
-    return np.ascontiguousarray(arr, dtype=np.int32)
+    return c_array(arr, np.int32)
 
 
 def as_mesh_arrays(vertices, faces, check_finite: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -155,8 +165,8 @@ def as_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
     if o.shape[0] != d.shape[0]:
         raise ValueError(f"origins and directions must have the same number of rays, got {o.shape[0]} and {d.shape[0]}")
     with np.errstate(over="ignore", invalid="ignore"):
-        o32 = np.ascontiguousarray(o, dtype=np.float32)
-        d32 = np.ascontiguousarray(d, dtype=np.float32)
+        o32 = c_array(o, np.float32)
+        d32 = c_array(d, np.float32)
     bad_o, bad_d = bad_rays(o32, d32, MAX_COORDINATE, MIN_DIRECTION)  # one pass, reads only
     if bad_o:
         check_coordinates(o32, o, "origins")
@@ -187,7 +197,7 @@ def as_ray_bounds(value, n: int, name: str, default: float) -> np.ndarray:
         return np.full(n, arr, dtype=np.float32)
     elif arr.shape != (n,):
         raise ValueError(f"{name} must be a scalar or have shape ({n},), got {arr.shape}")
-    arr = np.ascontiguousarray(arr, dtype=np.float32)
+    arr = c_array(arr, np.float32)
     if np.isnan(arr).any():
         raise ValueError(f"{name} must not be NaN")
     return arr

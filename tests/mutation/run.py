@@ -11,6 +11,7 @@ Run from the repository root, on demand (not in CI; a few minutes per mutant on 
 
     python tests/mutation/run.py                 # every mutant
     python tests/mutation/run.py -k slab -k bin  # mutants whose name contains one of the words
+    python tests/mutation/run.py --file traversal/  # mutants of the files whose path contains this
     python tests/mutation/run.py --list
 
 Exit status 0 when every non-equivalent mutant was caught.
@@ -119,12 +120,15 @@ def baseline(tmp: Path, test_sets, timeout: int) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-k", action="append", default=[], help="run mutants whose name contains this word")
+    ap.add_argument("--file", action="append", default=[], help="run mutants of the files whose path (under "
+                    "src/bonsai_bvh) contains this string, e.g. --file traversal/")
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--timeout", type=int, default=1800, help="seconds per mutant (a hang counts as caught)")
     ap.add_argument("--source", default="HEAD", help="the commit to mutate (default HEAD), or 'worktree' for the "
                     "working tree as it is")
     args = ap.parse_args(argv)
-    chosen = [m for m in MUTANTS if not args.k or any(k in m.name for k in args.k)]
+    chosen = [m for m in MUTANTS if (not args.k or any(k in m.name for k in args.k))
+              and (not args.file or any(p in m.file for p in args.file))]
     if args.list:
         for m in chosen:
             print(f"{m.name:45} {m.file:28} {'(equivalent) ' if m.equivalent else ''}{m.why}")

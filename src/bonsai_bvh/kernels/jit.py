@@ -51,5 +51,12 @@ def inline(fn):
     sweep's 3 % (Bonsai's mini trees); cold compilation of the four main builders took 76 s
     instead of 64. Its callers' cache stamps include its module (``kernels/cache.py``), so editing
     it recompiles them.
+
+    The price is cold compilation: Numba's parallel passes copy and rescan the whole IR of the
+    function that holds the ``prange`` (``copy_propagate``, ``deepcopy``), most of the 106 s the
+    SIMD closest-hit driver takes. Moving the inlined code into a serial worker kernel called
+    once per thread cut that to 33 s, but traced 8-30 % slower (``benchmarks/ab.py --trace``,
+    Breakfast Room and Crytek Sponza): Numba compiles a ``prange`` body with ``noalias`` on its
+    array arguments and a serial kernel without. Not done until a serial worker gets ``noalias``.
     """
     return _make(JIT, fn, inline="always")

@@ -48,7 +48,7 @@ def as_points(points, name: str = "points") -> np.ndarray:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (n, 3) or (3,), got {arr.shape}")
-    out = np.ascontiguousarray(arr, dtype=np.float64)
+    out = _validate.c_array(arr, np.float64)
     if not np.isfinite(out).all():
         bad = int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])
         raise ValueError(f"{name} must be finite, got {arr[bad].tolist()} at row {bad}")
