@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from bonsai_bvh._validate import c_array
 from bonsai_bvh.traversal.triangle import leaf_triangles, ray_setup, watertight
 
 # ---------------------------------------------------------------- the traversal oracle
@@ -53,15 +54,9 @@ def _exhaustive(tri, org, dirs, t_min, t_max, any_hit, out_t, out_f, out_u, out_
         out_v[i] = best_v
 
 
-def _writable(x, dtype) -> np.ndarray:
-    """A fresh C-contiguous writable copy: the kernel then sees one array type whatever it is given
-    (a read-only or strided input would compile another specialisation of ``_exhaustive``)."""
-    return np.array(x, dtype, order="C", copy=True)
-
-
 def _bounds(x, n, default):
     x = np.asarray(default if x is None else x, np.float32)
-    return _writable(np.broadcast_to(x, (n,)), np.float32)
+    return c_array(np.broadcast_to(x, (n,)), np.float32)
 
 
 def brute_force_closest(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
@@ -70,11 +65,12 @@ def brute_force_closest(vertices, faces, origins, directions, t_min=0.0, t_max=n
     Returns ``(t, face, u, v)``: ``t (n,) float32`` (inf for a miss), ``face (n,) int32`` (-1),
     ``u, v (n,) float32`` (0 for a miss). Ties in ``t`` go to the smallest face id.
     """
-    v = _writable(vertices, np.float32)
-    f = _writable(faces, np.int32)
-    tri = _writable(leaf_triangles(v, f, np.arange(len(f), dtype=np.int32)), np.float32)
-    o = _writable(origins, np.float32).reshape(-1, 3)
-    d = _writable(directions, np.float32).reshape(-1, 3)
+    # writable C arrays (the library's own normalisation), so that the kernel compiles once
+    v = c_array(vertices, np.float32)
+    f = c_array(faces, np.int32)
+    tri = leaf_triangles(v, f, np.arange(len(f), dtype=np.int32))
+    o = c_array(origins, np.float32).reshape(-1, 3)
+    d = c_array(directions, np.float32).reshape(-1, 3)
     n = len(o)
     out = (np.empty(n, np.float32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
     _exhaustive(tri, o, d, _bounds(t_min, n, 0.0), _bounds(t_max, n, np.inf), False, *out)
@@ -184,9 +180,9 @@ def _per_ray(x, n):
     return np.broadcast_to(np.asarray(x, np.float64), (n,))
 
 
-def _check_closest(i, ref, g, t, lo, hi):
-    """Closest hit ``(face g, t)`` of ray ``i`` against its float64 classification ``ref``."""
-    inside = (ref.t - ref.t_tol >= lo) & (ref.t + ref.t_tol <= hi)  # clearly in the interval
+def _check_closest(i, ref, inside, g, t, lo, hi):
+    """Closest hit ``(face g, t)`` of ray ``i`` against its float64 classification ``ref``
+    (``inside``: the faces whose crossing is clearly in ``[lo, hi]``)."""
     if g >= 0:
         assert lo <= t <= hi, f"ray {i}: t = {t} outside [{lo}, {hi}]"
         assert not ref.clear_miss[g], f"ray {i}: face {g} is returned but the ray clearly misses it"
@@ -202,9 +198,8 @@ def _check_closest(i, ref, g, t, lo, hi):
                                   f"at t = {ref.t[missed][0]}")
 
 
-def _check_any(i, ref, occluded, lo, hi):
+def _check_any(i, ref, inside, occluded, lo, hi):
     """Any-hit answer ``occluded`` of ray ``i`` against its float64 classification ``ref``."""
-    inside = (ref.t - ref.t_tol >= lo) & (ref.t + ref.t_tol <= hi)
     outside = (ref.t + ref.t_tol < lo) | (ref.t - ref.t_tol > hi)
     if (ref.clear_hit & inside).any():
         assert occluded, f"ray {i}: not occluded, but a face is clearly hit inside the interval"
@@ -227,10 +222,11 @@ def check_float64(vertices, faces, origins, directions, t_min=0.0, t_max=np.inf,
     lo, hi = _per_ray(t_min, n), _per_ray(t_max, n)
     for i in range(n):
         ref = float64_hits(tri64, origins[i], directions[i], normals)
+        inside = (ref.t - ref.t_tol >= lo[i]) & (ref.t + ref.t_tol <= hi[i])  # clearly in the interval
         if hits is not None:
-            _check_closest(i, ref, int(hits.face[i]), float(hits.t[i]), lo[i], hi[i])
+            _check_closest(i, ref, inside, int(hits.face[i]), float(hits.t[i]), lo[i], hi[i])
         if occluded is not None:
-            _check_any(i, ref, bool(occluded[i]), lo[i], hi[i])
+            _check_any(i, ref, inside, bool(occluded[i]), lo[i], hi[i])
 
 
 def check_hits_float64(hits, vertices, faces, origins, directions, t_min=0.0, t_max=np.inf):
