@@ -26,7 +26,7 @@ from numba import prange
 
 from . import _validate
 from ._runtime import thread_limit
-from .kernels.jit import inline, parallel_kernel
+from .kernels.jit import batch_kernel, inline, parallel_kernel
 from .kernels.tasks import new_counter, next_task, workers
 from .queries._common import BLOCK, F0, chunks, slab
 from .traversal.triangle import leaf_triangles, ray_setup, watertight
@@ -188,38 +188,46 @@ def scene_closest_one(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, 
     return best_t, best_f, best_u, best_v, best_i
 
 
-@parallel_kernel
-def _scene_batch(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj, inv, org, dirs, t_min, t_max,
-                 any_hit, n_top, n_obj, block, out_t, out_f, out_u, out_v, out_i):
+@batch_kernel
+def _scene_worker(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj, inv, org, dirs, t_min, t_max,
+                  any_hit, n_top, n_obj, block, counter, out_t, out_f, out_u, out_v, out_i):
+    """One worker of ``_scene_batch``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
     width = max(tc.shape[1], oc.shape[1])
     n_blocks = (n + block - 1) // block
+    st_node = np.empty(n_top, np.int32)
+    st_cnt = np.empty(n_top, np.int32)
+    st_t = np.empty(n_top, np.float32)
+    s2_node = np.empty(n_obj, np.int32)
+    s2_cnt = np.empty(n_obj, np.int32)
+    s2_t = np.empty(n_obj, np.float32)
+    hit_d = np.empty(width, np.float32)
+    hit_c = np.empty(width, np.int32)
+    hit_n = np.empty(width, np.int32)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            t, f, u, v, k = scene_closest_one(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj,
+                                              inv,
+                                              org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                              t_min[i], t_max[i], any_hit, st_node, st_cnt, st_t,
+                                              s2_node, s2_cnt, s2_t, hit_d, hit_c, hit_n)
+            out_t[i] = t
+            out_f[i] = f
+            out_u[i] = u
+            out_v[i] = v
+            out_i[i] = k
+
+
+@parallel_kernel
+def _scene_batch(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj, inv, org, dirs, t_min, t_max,
+                 any_hit, n_top, n_obj, block, out_t, out_f, out_u, out_v, out_i):
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        st_node = np.empty(n_top, np.int32)
-        st_cnt = np.empty(n_top, np.int32)
-        st_t = np.empty(n_top, np.float32)
-        s2_node = np.empty(n_obj, np.int32)
-        s2_cnt = np.empty(n_obj, np.int32)
-        s2_t = np.empty(n_obj, np.float32)
-        hit_d = np.empty(width, np.float32)
-        hit_c = np.empty(width, np.int32)
-        hit_n = np.empty(width, np.int32)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                t, f, u, v, k = scene_closest_one(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj,
-                                                  inv,
-                                                  org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
-                                                  t_min[i], t_max[i], any_hit, st_node, st_cnt, st_t,
-                                                  s2_node, s2_cnt, s2_t, hit_d, hit_c, hit_n)
-                out_t[i] = t
-                out_f[i] = f
-                out_u[i] = u
-                out_v[i] = v
-                out_i[i] = k
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        _scene_worker(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj, inv, org, dirs, t_min,
+                      t_max, any_hit, n_top, n_obj, block, counter, out_t, out_f, out_u, out_v, out_i)
 
 
 @parallel_kernel

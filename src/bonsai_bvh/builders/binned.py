@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area, half_area32
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.sah import make_leaf, small_leaf
 from ..options import BinnedOptions
@@ -263,7 +263,7 @@ def split_node(rows, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bi
     return m, c
 
 
-@kernel
+@batch_kernel
 def binned_subtree(rows, slot, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf,
                    max_leaf):
     """Build the whole subtree over rows ``[b, e)`` rooted at pool ``slot`` (box already written,
@@ -311,20 +311,28 @@ def binned_level(rows, items, items_cb, p_lower, p_upper, p_first, p_count, n_bi
                  children, children_cb):
     """Split every node of one level in parallel; ``children[2i], children[2i+1]`` receive the
     children of item ``i`` (slot -1 when it became a leaf) and ``children_cb`` their centroid bounds."""
-    n_t = items.shape[0]
     counter = new_counter()
-    for _w in prange(workers(n_t)):
-        while True:
-            t = next_task(counter, n_t)
-            if t < 0:
-                break
-            scratch = new_row_scratch(n_bins)
-            s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
-            m, c = split_node(rows, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
-                              min_leaf, max_leaf, scratch, False)
-            topdown.write_children(children, t, m, c, b, e)
-            children_cb[2 * t] = scratch[4][0]
-            children_cb[2 * t + 1] = scratch[4][1]
+    for _w in prange(workers(items.shape[0])):
+        level_worker(rows, items, items_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf,
+                     counter, children, children_cb)
+
+
+@batch_kernel
+def level_worker(rows, items, items_cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf,
+                 counter, children, children_cb):
+    """One worker of ``binned_level``: items taken from ``counter`` until none is left."""
+    n_t = items.shape[0]
+    while True:
+        t = next_task(counter, n_t)
+        if t < 0:
+            break
+        scratch = new_row_scratch(n_bins)
+        s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
+        m, c = split_node(rows, s, b, e, sd, items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
+                          min_leaf, max_leaf, scratch, False)
+        topdown.write_children(children, t, m, c, b, e)
+        children_cb[2 * t] = scratch[4][0]
+        children_cb[2 * t + 1] = scratch[4][1]
 
 
 @parallel_kernel

@@ -152,7 +152,8 @@ def build_group(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, ct
             keys[i] = box[i, 4 + a] - box[i, a]
         argsort_float32(keys, orders[a], sk, so)
     write_box(box, orders[0], 0, n, p_lower, p_upper, 2 * b)
-    sweep_subtree(box, orders, 2 * b, 0, n, topdown.START, p_lower, p_upper, p_first, p_count,
+    # int64 arguments, as sweep_tasks passes: a literal would compile a second copy
+    sweep_subtree(box, orders, 2 * b, np.int64(0), n, np.int64(topdown.START), p_lower, p_upper, p_first, p_count,
                   np.empty(n, np.float32), np.empty(n, np.uint8), np.empty(n, np.int32), ct, ci, min_leaf, max_leaf)
     for s in range(2 * b, 2 * e - 1):  # leaves index rows of the group: local -> global
         if p_count[s] > 0:
@@ -200,8 +201,9 @@ def build_group_binned(lower, upper, face, b, e, p_lower, p_upper, p_first, p_co
     for k in range(3):
         p_lower[2 * b, k] = -box[k]
         p_upper[2 * b, k] = box[4 + k]
-    binned_subtree(rows, 2 * b, 0, n, topdown.START, cb, p_lower, p_upper, p_first, p_count, n_bins, ct, ci,
-                   min_leaf, max_leaf)
+    # int64 arguments, as binned_tasks passes: a literal would compile a second copy
+    binned_subtree(rows, 2 * b, np.int64(0), n, np.int64(topdown.START), cb, p_lower, p_upper, p_first, p_count,
+                   n_bins, ct, ci, min_leaf, max_leaf)
     for s in range(2 * b, 2 * e - 1):  # leaves index rows of the group: local -> global
         if p_count[s] > 0:
             p_first[s] += b

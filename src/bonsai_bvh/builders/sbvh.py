@@ -81,7 +81,7 @@ from numba import prange
 
 from ..kernels.aabb import half_area, half_area32, union_box
 from ..kernels.clip import clip_box, tri_coords
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
@@ -916,7 +916,7 @@ def split_node(lower, upper, face, flags, faces, vertices, s, side, b, n, cap, c
     return SPLIT
 
 
-@kernel
+@batch_kernel
 def build_subtree(lower, upper, face, flags, faces, vertices, item, item_cb, p_lower, p_upper, p_first,
                   p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats):
     """Build the whole subtree of work item ``item`` (``slot, side, b, n, cap``; centroid bounds
@@ -972,29 +972,39 @@ def build_tasks(lower, upper, face, flags, faces, vertices, tasks, tasks_cb, p_l
                           p_first, p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, stats[t])
 
 
+@batch_kernel
+def split_level_worker(lower, upper, face, flags, faces, vertices, items, items_cb, p_lower, p_upper, p_first,
+                       p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, counter, children,
+                       children_cb, stats):
+    """One worker of ``split_level``: items taken from ``counter`` until none is left."""
+    n_t = items.shape[0]
+    while True:
+        t = next_task(counter, n_t)
+        if t < 0:
+            break
+        scratch = new_object_scratch(n_bins)
+        sscratch = new_spatial_scratch(sb)
+        kids = children[2 * t:2 * t + 2]
+        kids_cb = children_cb[2 * t:2 * t + 2]
+        r = split_node(lower, upper, face, flags, faces, vertices, items[t, 0], items[t, 1], items[t, 2],
+                       items[t, 3], items[t, 4], items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, sb, ct,
+                       ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch, kids, kids_cb, stats[t])
+        if r == LEAF:
+            stats[t, N_STATS] += 1
+            kids[0, 0] = -1
+            kids[1, 0] = -1
+
+
 @parallel_kernel
 def split_level(lower, upper, face, flags, faces, vertices, items, items_cb, p_lower, p_upper, p_first, p_count,
                 n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, children, children_cb, stats):
     """Split every node of one level of the top of the tree in parallel: ``children[2t], [2t+1]``
     receive item ``t``'s children (slot -1 when it became a leaf), ``stats[t]`` its counters."""
-    n_t = items.shape[0]
     counter = new_counter()
-    for _w in prange(workers(n_t)):
-        while True:
-            t = next_task(counter, n_t)
-            if t < 0:
-                break
-            scratch = new_object_scratch(n_bins)
-            sscratch = new_spatial_scratch(sb)
-            kids = children[2 * t:2 * t + 2]
-            kids_cb = children_cb[2 * t:2 * t + 2]
-            r = split_node(lower, upper, face, flags, faces, vertices, items[t, 0], items[t, 1], items[t, 2],
-                           items[t, 3], items[t, 4], items_cb[t], p_lower, p_upper, p_first, p_count, n_bins, sb, ct,
-                           ci, min_leaf, max_leaf, alpha_area, unsplitting, scratch, sscratch, kids, kids_cb, stats[t])
-            if r == LEAF:
-                stats[t, N_STATS] += 1
-                kids[0, 0] = -1
-                kids[1, 0] = -1
+    for _w in prange(workers(items.shape[0])):
+        split_level_worker(lower, upper, face, flags, faces, vertices, items, items_cb, p_lower, p_upper, p_first,
+                           p_count, n_bins, sb, ct, ci, min_leaf, max_leaf, alpha_area, unsplitting, counter, children,
+                           children_cb, stats)
 
 
 @kernel

@@ -22,7 +22,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import load8f, row_half_area, splat8f, vmax
 from ..kernels.sah import make_leaf, small_leaf
@@ -219,7 +219,7 @@ def split_node(box, orders, s, b, e, side, p_lower, p_upper, p_first, p_count, a
     return m, c
 
 
-@kernel
+@batch_kernel
 def sweep_subtree(box, orders, slot, b, e, side, p_lower, p_upper, p_first, p_count,
                   areas, flag, tmp, ct, ci, min_leaf, max_leaf):
     """Build the whole subtree over positions ``[b, e)`` rooted at pool ``slot`` (box already written).
@@ -260,17 +260,25 @@ def sweep_tasks(box, orders, tasks, p_lower, p_upper, p_first, p_count, areas, f
 def sweep_level(box, orders, items, p_lower, p_upper, p_first, p_count, areas, flag, tmp,
                 ct, ci, min_leaf, max_leaf, children):
     """Split every node of one level in parallel (see ``binned.binned_level``)."""
-    n_t = items.shape[0]
     counter = new_counter()
-    for _w in prange(workers(n_t)):
-        while True:
-            t = next_task(counter, n_t)
-            if t < 0:
-                break
-            s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
-            m, c = split_node(box, orders, s, b, e, sd, p_lower, p_upper, p_first, p_count,
-                              areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
-            topdown.write_children(children, t, m, c, b, e)
+    for _w in prange(workers(items.shape[0])):
+        level_worker(box, orders, items, p_lower, p_upper, p_first, p_count, areas, flag, tmp, ct, ci, min_leaf,
+                     max_leaf, counter, children)
+
+
+@batch_kernel
+def level_worker(box, orders, items, p_lower, p_upper, p_first, p_count, areas, flag, tmp, ct, ci, min_leaf,
+                 max_leaf, counter, children):
+    """One worker of ``sweep_level``: items taken from ``counter`` until none is left."""
+    n_t = items.shape[0]
+    while True:
+        t = next_task(counter, n_t)
+        if t < 0:
+            break
+        s, b, e, sd = items[t, 0], items[t, 1], items[t, 2], items[t, 3]
+        m, c = split_node(box, orders, s, b, e, sd, p_lower, p_upper, p_first, p_count,
+                          areas, flag, tmp, ct, ci, min_leaf, max_leaf, -1, 0, np.inf)
+        topdown.write_children(children, t, m, c, b, e)
 
 
 @kernel

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..traversal.triangle import ray_setup, watertight
 from ._common import BLOCK, F0, chunks, half_open, slab
@@ -34,11 +34,15 @@ rays through the whole building, 9.2 hits per ray on average: 6.9 % of the rays 
 0.05 % more than 32)."""
 
 
-@inline
+@batch_kernel
 def all_one(bounds, child, count, tri, ref_face, ox, oy, oz, dx, dy, dz, t_min, t_max, unique,
             st_node, st_cnt, out_t, out_f, out_u, out_v, cap):
     """Collect the hits of one ray with ``t_min <= t <= t_max``: the first ``cap`` into
-    ``out_*[0:cap]`` (unsorted); returns the number of hits (references, duplicates included)."""
+    ``out_*[0:cap]`` (unsorted); returns the number of hits (references, duplicates included).
+
+    A kernel that both passes call, not inlined into them: a ray's whole traversal without culling
+    costs far more than the call, and inlining its 300 blocks into each pass took seconds of
+    compilation each (``kernels.jit.batch_kernel``); compiled once, it serves both."""
     width = child.shape[1]
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
     nx = 0 if ix >= F0 else 3
@@ -113,38 +117,49 @@ def sort_unique(ts, fs, us, vs, n):
     return m
 
 
-@parallel_kernel
-def _pass1(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, block,
-           buf_t, buf_f, buf_u, buf_v, raw, final):
+@batch_kernel
+def _pass1_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, block, counter,
+                  buf_t, buf_f, buf_u, buf_v, raw, final):
+    """One worker of ``_pass1``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
     cap = buf_t.shape[1]
     n_blocks = (n + block - 1) // block
-    counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                k = all_one(bounds, child, count, tri, ref_face, org[i, 0], org[i, 1], org[i, 2],
-                            dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt,
-                            buf_t[i], buf_f[i], buf_u[i], buf_v[i], cap)
-                raw[i] = k
-                if k <= cap:
-                    final[i] = sort_unique(buf_t[i], buf_f[i], buf_u[i], buf_v[i], k)
-                else:
-                    final[i] = -1
+    st_node = np.empty(n_stack, np.int32)
+    st_cnt = np.empty(n_stack, np.int32)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            k = all_one(bounds, child, count, tri, ref_face, org[i, 0], org[i, 1], org[i, 2],
+                        dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt,
+                        buf_t[i], buf_f[i], buf_u[i], buf_v[i], cap)
+            raw[i] = k
+            if k <= cap:
+                final[i] = sort_unique(buf_t[i], buf_f[i], buf_u[i], buf_v[i], k)
+            else:
+                final[i] = -1
 
 
 @parallel_kernel
-def _pass2(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, rays, starts,
-           sc_t, sc_f, sc_u, sc_v, final):
-    """Trace the rays ``rays`` (those over the cap) again into their exact-size scratch rows."""
-    for j in prange(rays.shape[0]):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
+def _pass1(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, block,
+           buf_t, buf_f, buf_u, buf_v, raw, final):
+    counter = new_counter()
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        _pass1_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, block, counter,
+                      buf_t, buf_f, buf_u, buf_v, raw, final)
+
+
+@batch_kernel
+def _pass2_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, rays, starts,
+                  counter, sc_t, sc_f, sc_u, sc_v, final):
+    """One worker of ``_pass2``: rays of ``rays`` taken one by one from ``counter``."""
+    st_node = np.empty(n_stack, np.int32)
+    st_cnt = np.empty(n_stack, np.int32)
+    while True:
+        j = next_task(counter, rays.shape[0])
+        if j < 0:
+            break
         i = rays[j]
         b = starts[j]
         e = starts[j + 1]
@@ -152,6 +167,16 @@ def _pass2(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique,
                     dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt,
                     sc_t[b:e], sc_f[b:e], sc_u[b:e], sc_v[b:e], e - b)
         final[i] = sort_unique(sc_t[b:e], sc_f[b:e], sc_u[b:e], sc_v[b:e], k)
+
+
+@parallel_kernel
+def _pass2(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, rays, starts,
+           sc_t, sc_f, sc_u, sc_v, final):
+    """Trace the rays ``rays`` (those over the cap) again into their exact-size scratch rows."""
+    counter = new_counter()
+    for _w in prange(workers(rays.shape[0])):
+        _pass2_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, unique, n_stack, rays, starts,
+                      counter, sc_t, sc_f, sc_u, sc_v, final)
 
 
 @parallel_kernel
@@ -177,9 +202,10 @@ def _gather(offsets, final, buf_t, buf_f, buf_u, buf_v, over, starts, sc_t, sc_f
                 out_v[o + k] = sc_v[b + k]
 
 
-@inline
+@batch_kernel
 def count_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, unique, st_node, st_cnt):
-    """Number of hits of one ray (for trees with one reference per face)."""
+    """Number of hits of one ray (for trees with one reference per face); called per ray, as
+    ``all_one``."""
     width = child.shape[1]
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
     nx = 0 if ix >= F0 else 3
@@ -217,21 +243,27 @@ def count_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, u
     return k
 
 
-@parallel_kernel
-def _count_batch(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_stack, block, out):
+@batch_kernel
+def _count_worker(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_stack, block, counter, out):
+    """One worker of ``_count_batch``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
     n_blocks = (n + block - 1) // block
+    st_node = np.empty(n_stack, np.int32)
+    st_cnt = np.empty(n_stack, np.int32)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            out[i] = count_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
+                               dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt)
+
+
+@parallel_kernel
+def _count_batch(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_stack, block, out):
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                out[i] = count_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
-                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt)
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        _count_worker(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_stack, block, counter, out)
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ._common import BLOCK, chunks
 
@@ -226,37 +226,45 @@ def closest_one(bounds, child, count, tri, ref_face, px, py, pz, max_d2, st_node
     return best, best_f, best_u, best_v, bqx, bqy, bqz
 
 
-@parallel_kernel
-def _closest_batch(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, block, out_p, out_f, out_u, out_v,
-                   out_d):
+@batch_kernel
+def _closest_worker(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, block, counter, out_p, out_f, out_u,
+                    out_v, out_d):
+    """One worker of ``_closest_batch``: blocks of points taken from ``counter`` until none is left."""
     n = pts.shape[0]
     width = child.shape[1]
     n_blocks = (n + block - 1) // block
+    st_node = np.empty(n_stack, np.int32)
+    st_cnt = np.empty(n_stack, np.int32)
+    st_d = np.empty(n_stack, np.float64)
+    hit_d = np.empty(width, np.float64)
+    hit_c = np.empty(width, np.int32)
+    hit_n = np.empty(width, np.int32)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            px = pts[i, 0]
+            py = pts[i, 1]
+            pz = pts[i, 2]
+            d2, f, u, v, qx, qy, qz = closest_one(bounds, child, count, tri, ref_face, px, py, pz, max_d2,
+                                                  st_node, st_cnt, st_d, hit_d, hit_c, hit_n)
+            out_f[i] = f
+            out_u[i] = u
+            out_v[i] = v
+            out_d[i] = np.sqrt(d2)
+            out_p[i, 0] = qx
+            out_p[i, 1] = qy
+            out_p[i, 2] = qz
+
+
+@parallel_kernel
+def _closest_batch(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, block, out_p, out_f, out_u, out_v,
+                   out_d):
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        st_d = np.empty(n_stack, np.float64)
-        hit_d = np.empty(width, np.float64)
-        hit_c = np.empty(width, np.int32)
-        hit_n = np.empty(width, np.int32)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                px = pts[i, 0]
-                py = pts[i, 1]
-                pz = pts[i, 2]
-                d2, f, u, v, qx, qy, qz = closest_one(bounds, child, count, tri, ref_face, px, py, pz, max_d2,
-                                                      st_node, st_cnt, st_d, hit_d, hit_c, hit_n)
-                out_f[i] = f
-                out_u[i] = u
-                out_v[i] = v
-                out_d[i] = np.sqrt(d2)
-                out_p[i, 0] = qx
-                out_p[i, 1] = qy
-                out_p[i, 2] = qz
+    for _w in prange(workers((pts.shape[0] + block - 1) // block)):
+        _closest_worker(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, block, counter, out_p, out_f,
+                        out_u, out_v, out_d)
 
 
 class ClosestPoints(NamedTuple):

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ._common import BLOCK, TreeSchedule, chunks, owner_references
 
@@ -292,20 +292,28 @@ def winding_one(first, count, tri, center, normal, moment, radius, owned, px, py
     return w
 
 
-@parallel_kernel
-def _winding_batch(first, count, tri, center, normal, moment, radius, owned, pts, beta2, n_stack, block, out):
+@batch_kernel
+def _winding_worker(first, count, tri, center, normal, moment, radius, owned, pts, beta2, n_stack, block, counter,
+                    out):
+    """One worker of ``_winding_batch``: blocks of points taken from ``counter`` until none is left."""
     n = pts.shape[0]
     n_blocks = (n + block - 1) // block
+    stack = np.empty(n_stack, np.int64)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            out[i] = winding_one(first, count, tri, center, normal, moment, radius, owned,
+                                 pts[i, 0], pts[i, 1], pts[i, 2], beta2, stack)
+
+
+@parallel_kernel
+def _winding_batch(first, count, tri, center, normal, moment, radius, owned, pts, beta2, n_stack, block, out):
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        stack = np.empty(n_stack, np.int64)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                out[i] = winding_one(first, count, tri, center, normal, moment, radius, owned,
-                                     pts[i, 0], pts[i, 1], pts[i, 2], beta2, stack)
+    for _w in prange(workers((pts.shape[0] + block - 1) // block)):
+        _winding_worker(first, count, tri, center, normal, moment, radius, owned, pts, beta2, n_stack, block, counter,
+                        out)
 
 
 def winding_numbers(nodes, depth: int, tri, data: WindingData, pts, accuracy: float, progress=None) -> np.ndarray:

@@ -20,8 +20,8 @@ from .wide import any_batch, closest_batch, stack_size
 CHUNK = 1 << 16
 """Rays per kernel call."""
 BLOCK = 256
-"""Rays per ``prange`` iteration; each iteration allocates its traversal scratch once (about a
-dozen small arrays). Measured against 32 (interleaved, bonsais, SIMD 8-wide, 2 threads, 384 x 384
+"""Rays per task of the ``prange`` workers (``kernels/tasks.py``); each worker allocates its traversal
+scratch once (about a dozen small arrays). When scratch was allocated per block of rays: Measured against 32 (interleaved, bonsais, SIMD 8-wide, 2 threads, 384 x 384
 rays): 2-20 % more rays/s on Crytek Sponza and Conference, the most on AO rays, whose short
 traversals made the allocation a larger share; a chunk of ``CHUNK`` rays still has 256 blocks."""
 

@@ -13,7 +13,7 @@ lane), and those that enter it run the single-ray leaf test (``vector.leaf_close
 keeps its own interval and best hit; the packet culls an entry only when it lies beyond every
 ray's best hit. The hits are therefore those of the single-ray tracer, bit for bit.
 
-An incoherent packet is traced ray by ray (``vector.closest_rays``), and so are the ``RETRY``
+An incoherent packet is traced ray by ray (``vector.closest_one``), and so are the ``RETRY``
 packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
 average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
 packets. Measured interleaved against embreex (bonsais, width 8, 2 threads, 512 x 512 primary
@@ -30,12 +30,13 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import (ctz, le_mask, load8f, splat8f, store8f, vmax, vmin, vmul, vsub)
 from .triangle import F0, pick, ray_setup
-from .vector import DOWN, F32_INF, UP, closest_rays, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
-from .wide import MARGIN, widen
+from . import vector
+from .vector import DOWN, F32_INF, UP, closest_one, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
+from .wide import MARGIN, store_hit, widen
 
 PACKET = 32
 """Rays per packet (a multiple of 8)."""
@@ -289,38 +290,63 @@ def packet_scratch(n_stack):
             np.empty((64, 3), np.int64), np.empty(8, np.int64))
 
 
+@inline
+def group_size(block):
+    """Packets per task: 4 blocks' worth, so that the choice between packet and single rays
+    carries from one packet to the next."""
+    return max(1, 4 * block // PACKET)
+
+
+@batch_kernel
+def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face, out_u,
+                   out_v, out_stats):
+    """One worker of ``closest_batch``: groups of packets taken from ``counter`` until none is left
+    (``width`` is the literal 8)."""
+    n = org.shape[0]
+    n_packets = (n + PACKET - 1) // PACKET
+    per = group_size(block)
+    n_g = (n_packets + per - 1) // per
+    st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
+    st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)
+    while True:
+        g = next_task(counter, n_g)
+        if g < 0:
+            break
+        wait = 0  # packets to trace ray by ray before the next try as a packet
+        for p in range(g * per, min(n_packets, (g + 1) * per)):
+            b = p * PACKET
+            e = min(n, b + PACKET)
+            if wait == 0 and coherent(dirs, b, e):
+                entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t,
+                                                 out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
+                                                 hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rset, rkk,
+                                                 act)
+                if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
+                    wait = RETRY
+                continue
+            wait = max(0, wait - 1)
+            for i in range(b, e):  # ray by ray, as vector.closest_worker
+                t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
+                                                   dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t,
+                                                   dist, hd, hc, hn, hs, rk)
+                store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+
+
 @parallel_kernel
 def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
                   out_stats):
-    """Closest hits of every ray: ``prange`` over blocks of ``block`` rays (the scratch allocated
-    once per block), each block's packets of ``PACKET`` consecutive rays traced as a packet when
-    :func:`coherent`, else ray by ray (``vector.closest_rays``). The signature is
-    ``vector.closest_batch``'s (``out_stats`` unused: no work counts)."""
-    n = org.shape[0]
-    n_packets = (n + PACKET - 1) // PACKET
-    per = max(1, 4 * block // PACKET)  # packets per prange iteration: 4 blocks, so that the choice carries
-    n_g = (n_packets + per - 1) // per
+    """Closest hits of every ray: groups of packets of ``PACKET`` consecutive rays, taken in
+    turn by the ``prange`` workers (``closest_worker``, the scratch allocated once per worker),
+    each packet traced as a packet when :func:`coherent`, else ray by ray
+    (``vector.closest_one``). The signature is ``vector.closest_batch``'s (``out_stats`` unused:
+    no work counts)."""
+    n_packets = (org.shape[0] + PACKET - 1) // PACKET
+    per = group_size(block)
     counter = new_counter()
-    for _w in prange(workers(n_g)):
-        scratch = ray_scratch(n_stack)
-        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
-        st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)
-        while True:
-            g = next_task(counter, n_g)
-            if g < 0:
-                break
-            wait = 0  # packets to trace ray by ray before the next try as a packet
-            for p in range(g * per, min(n_packets, (g + 1) * per)):
-                b = p * PACKET
-                e = min(n, b + PACKET)
-                if wait == 0 and width == 8 and coherent(dirs, b, e):
-                    entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t,
-                                                     out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
-                                                     hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rset, rkk,
-                                                     act)
-                    if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
-                        wait = RETRY
-                    continue
-                wait = max(0, wait - 1)
-                closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, b, e, scratch, out_t, out_face, out_u,
-                             out_v, out_stats)
+    for _w in prange(workers((n_packets + per - 1) // per)):
+        if width == 8:
+            closest_worker(nodes, blocks, 8, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face,
+                           out_u, out_v, out_stats)
+        else:  # packets are 8-wide: 4-wide nodes are traced ray by ray
+            vector.closest_worker(nodes, blocks, 4, org, dirs, t_min, t_max, n_stack, block, counter, out_t,
+                                  out_face, out_u, out_v, out_stats)

@@ -23,10 +23,12 @@ bit: the same float32 operations in the same order, lane by lane, and the same r
   within or on its edges the depths, with their division (``block_depth``), as Embree leaves a
   block once no lane is inside. Lanes that need more than float32 (an edge function exactly 0, a
   ``t`` near zero or not finite) are handed to the scalar ``watertight9``, which decides them as
-  it always does. Among hits the smallest ``t`` wins, ties to the smallest face id.
+  it always does (``lane_scalar``, called rather than inlined: it is rare). Among hits the
+  smallest ``t`` wins, ties to the smallest face id.
 
-``closest_batch`` / ``any_batch`` run the per-ray functions over ``prange`` blocks of rays with
-per-block stacks, as the scalar drivers do; ``traversal/__init__.py`` chooses between them.
+``closest_batch`` / ``any_batch`` start one ``closest_worker`` / ``any_worker`` per ``prange``
+iteration (``kernels.jit.batch_kernel``), each with its own stack, taking blocks of rays in turn,
+as the scalar drivers do; ``traversal/__init__.py`` chooses between them.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, prefetch,
                             splat4f, splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
@@ -147,9 +149,12 @@ def block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max):
     return ok, special, t, vmul(v, rcp), vmul(w, rcp)
 
 
-@inline
+@kernel
 def lane_scalar(blocks, blk, lane, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max):
-    """The scalar watertight test of lane ``lane`` of block ``blk``."""
+    """The scalar watertight test of lane ``lane`` of block ``blk``. A kernel of its own, called,
+    not inlined: it runs only for the rare lanes float32 cannot decide, and inlining its 67
+    blocks into each tracer cost seconds of compilation each (Numba's IR inliner copies a callee
+    block by block, each copy with the callee's whole scope)."""
     return watertight9(blocks[blk, lane], blocks[blk, 4 + lane], blocks[blk, 8 + lane], blocks[blk, 12 + lane],
                        blocks[blk, 16 + lane], blocks[blk, 20 + lane], blocks[blk, 24 + lane], blocks[blk, 28 + lane],
                        blocks[blk, 32 + lane], ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
@@ -417,69 +422,67 @@ def ray_scratch(n_stack):
             np.empty(8, np.int32), np.empty(9, np.int64))
 
 
-@inline
-def closest_rays(nodes, blocks, width, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
-                 out_stats):
-    """Closest hits of rays ``lo:hi`` with one worker's ``scratch`` (``ray_scratch``)."""
-    st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
-    for i in range(lo, hi):
-        t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
-                                           dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t, dist,
-                                           hd, hc, hn, hs, rk)
-        store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+# The drivers call their worker with the width as a literal, so that each width is compiled on its
+# own (and only the widths traced are): the record stride, row offsets and the node test's branch
+# fold into constants, and the loop keeps more of its values in registers (AO rays, bonsais,
+# 8-wide, one thread: 3 % more rays/s on White Room and Crytek Sponza). The per-ray function is
+# inlined straight into the worker's loop: each level of IR inlining copies the inlined code again.
+@batch_kernel
+def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face, out_u,
+                   out_v, out_stats):
+    """One worker of ``closest_batch``: blocks of rays taken from ``counter`` until none is left."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
+                                               dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t,
+                                               dist, hd, hc, hn, hs, rk)
+            store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
 
 
-@inline
-def any_rays(nodes, blocks, width, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats):
-    """Any-hit of rays ``lo:hi`` with one worker's ``scratch`` (``ray_scratch``)."""
-    st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
-    for i in range(lo, hi):
-        h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
-                              dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, rk)
-        store_any(i, h, vis, tst, out_hit, out_stats)
+@batch_kernel
+def any_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats):
+    """One worker of ``any_batch`` (see ``closest_worker``)."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
+                                  dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, rk)
+            store_any(i, h, vis, tst, out_hit, out_stats)
 
 
-# The drivers call the per-ray loop with the width as a literal, once per width, so that each copy
-# is compiled for its width: the record stride, row offsets and the node test's branch fold into
-# constants, and the loop keeps more of its values in registers (AO rays, bonsais, 8-wide, one
-# thread: 3 % more rays/s on White Room and Crytek Sponza).
 @parallel_kernel
 def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
                   out_stats):
-    """Closest hits of every ray, in ``prange`` blocks of ``block`` rays. ``out_stats`` is
-    ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
-    n = org.shape[0]
-    n_blocks = (n + block - 1) // block
+    """Closest hits of every ray, in blocks of ``block`` rays that the ``prange`` workers
+    (``closest_worker``) take in turn. ``out_stats`` is ``(n, 2)`` int32 (node visits, triangle
+    tests) or ``(0, 2)`` to skip."""
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        scratch = ray_scratch(n_stack)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            lo, hi = bi * block, min(n, (bi + 1) * block)
-            if width == 8:
-                closest_rays(nodes, blocks, 8, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
-                             out_stats)
-            else:
-                closest_rays(nodes, blocks, 4, org, dirs, t_min, t_max, lo, hi, scratch, out_t, out_face, out_u, out_v,
-                             out_stats)
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        if width == 8:
+            closest_worker(nodes, blocks, 8, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face, out_u,
+                           out_v, out_stats)
+        else:
+            closest_worker(nodes, blocks, 4, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face, out_u,
+                           out_v, out_stats)
 
 
 @parallel_kernel
 def any_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_hit, out_stats):
-    """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
-    n = org.shape[0]
-    n_blocks = (n + block - 1) // block
+    """Any-hit of every ray, in blocks of ``block`` rays (see ``closest_batch``)."""
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        scratch = ray_scratch(n_stack)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            lo, hi = bi * block, min(n, (bi + 1) * block)
-            if width == 8:
-                any_rays(nodes, blocks, 8, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats)
-            else:
-                any_rays(nodes, blocks, 4, org, dirs, t_min, t_max, lo, hi, scratch, out_hit, out_stats)
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        if width == 8:
+            any_worker(nodes, blocks, 8, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats)
+        else:
+            any_worker(nodes, blocks, 4, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats)

@@ -1,7 +1,8 @@
 """Ray traversal of a ``W``-wide BVH: closest hit, any hit, and traversal statistics.
 
 Three layers (the stumpy pattern): ``closest_one`` / ``any_one`` trace one ray (serial, callable
-from tests), ``closest_batch`` / ``any_batch`` run them over blocks of rays with ``prange``, and
+from tests), ``closest_batch`` / ``any_batch`` run them over blocks of rays with ``prange`` (one
+``closest_worker`` / ``any_worker`` per thread, ``kernels.jit.worker``), and
 ``traversal/__init__.py`` validates, chunks and reports progress from Python.
 
 Per ray: precomputed inverse direction and watertight shear (``triangle.ray_setup``); a slab
@@ -10,7 +11,7 @@ also for rays parallel to a face and lying in its plane; hit children
 sorted near to far and pushed far-first, so the nearest is visited first (ordered traversal);
 an entry popped farther than the best hit so far is skipped. Any-hit rays visit the farthest
 child first (``any_one`` says why). The stack lives in arrays allocated
-once per block of rays and sized from the tree depth, so it cannot overflow.
+once per worker and sized from the tree depth, so it cannot overflow.
 
 Ties are broken by face id: among hits at the same ``t`` the smallest face wins. The result is
 therefore the same for every builder, layout and thread count, and equal to brute force.
@@ -21,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import inline, parallel_kernel
+from ..kernels.jit import batch_kernel, inline, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
 from .triangle import ray_setup, watertight
 
@@ -233,55 +234,71 @@ def store_any(i, h, vis, tst, out_hit, out_stats):
         out_stats[i, 1] = tst
 
 
+@batch_kernel
+def closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, n_stack, block, counter,
+                   out_t, out_face, out_u, out_v, out_stats):
+    """One worker of ``closest_batch``: blocks of rays taken from ``counter`` until none is left,
+    with its own stack and scratch."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    st_node = np.empty(n_stack, np.int32)
+    st_cnt = np.empty(n_stack, np.int32)
+    st_t = np.empty(n_stack, np.float32)
+    hit_d = np.empty(child.shape[1], np.float32)
+    hit_c = np.empty(child.shape[1], np.int32)
+    hit_n = np.empty(child.shape[1], np.int32)
+    e0 = np.empty(child.shape[1], np.float32)
+    e1 = np.empty(child.shape[1], np.float32)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
+                                               org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                               t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0,
+                                               e1)
+            store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+
+
+@batch_kernel
+def any_worker(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats):
+    """One worker of ``any_batch`` (see ``closest_worker``)."""
+    n = org.shape[0]
+    n_blocks = (n + block - 1) // block
+    st_node = np.empty(n_stack, np.int32)
+    st_cnt = np.empty(n_stack, np.int32)
+    hit_d = np.empty(child.shape[1], np.float32)
+    hit_c = np.empty(child.shape[1], np.int32)
+    hit_n = np.empty(child.shape[1], np.int32)
+    e0 = np.empty(child.shape[1], np.float32)
+    e1 = np.empty(child.shape[1], np.float32)
+    while True:
+        bi = next_task(counter, n_blocks)
+        if bi < 0:
+            break
+        for i in range(bi * block, min(n, (bi + 1) * block)):
+            h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
+                                  dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt,
+                                  hit_d, hit_c, hit_n, e0, e1)
+            store_any(i, h, vis, tst, out_hit, out_stats)
+
+
 @parallel_kernel
 def closest_batch(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, n_stack, block,
                   out_t, out_face, out_u, out_v, out_stats):
-    """Closest hits of every ray, in ``prange`` blocks of ``block`` rays. ``out_stats`` is
-    ``(n, 2)`` int32 (node visits, triangle tests) or ``(0, 2)`` to skip."""
-    n = org.shape[0]
-    n_blocks = (n + block - 1) // block
+    """Closest hits of every ray, in blocks of ``block`` rays that the ``prange`` workers
+    (``closest_worker``) take in turn. ``out_stats`` is ``(n, 2)`` int32 (node visits, triangle
+    tests) or ``(0, 2)`` to skip."""
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        st_t = np.empty(n_stack, np.float32)
-        hit_d = np.empty(child.shape[1], np.float32)
-        hit_c = np.empty(child.shape[1], np.int32)
-        hit_n = np.empty(child.shape[1], np.int32)
-        e0 = np.empty(child.shape[1], np.float32)
-        e1 = np.empty(child.shape[1], np.float32)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
-                                                   org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
-                                                   t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0,
-                                                   e1)
-                store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, n_stack, block, counter,
+                       out_t, out_face, out_u, out_v, out_stats)
 
 
 @parallel_kernel
 def any_batch(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block, out_hit, out_stats):
-    """Any-hit of every ray, in ``prange`` blocks of ``block`` rays (see ``closest_batch``)."""
-    n = org.shape[0]
-    n_blocks = (n + block - 1) // block
+    """Any-hit of every ray, in blocks of ``block`` rays (see ``closest_batch``)."""
     counter = new_counter()
-    for _w in prange(workers(n_blocks)):
-        st_node = np.empty(n_stack, np.int32)
-        st_cnt = np.empty(n_stack, np.int32)
-        hit_d = np.empty(child.shape[1], np.float32)
-        hit_c = np.empty(child.shape[1], np.int32)
-        hit_n = np.empty(child.shape[1], np.int32)
-        e0 = np.empty(child.shape[1], np.float32)
-        e1 = np.empty(child.shape[1], np.float32)
-        while True:
-            bi = next_task(counter, n_blocks)
-            if bi < 0:
-                break
-            for i in range(bi * block, min(n, (bi + 1) * block)):
-                h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
-                                      dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt,
-                                      hit_d, hit_c, hit_n, e0, e1)
-                store_any(i, h, vis, tst, out_hit, out_stats)
+    for _w in prange(workers((org.shape[0] + block - 1) // block)):
+        any_worker(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats)
