@@ -36,9 +36,8 @@ _NO_PARFOR = re.escape("\nThe keyword argument 'parallel=True' was specified but
 
 def _make(opts, fn=None, **extra):
     if fn is None:
-        return lambda f: _make(opts, f, **extra)
-    dispatcher = cache.enable(njit(**opts, **extra)(fn))
-    return _quiet(dispatcher) if opts is WJIT else dispatcher
+        return lambda f: cache.enable(njit(**opts, **extra)(f))
+    return cache.enable(njit(**opts, **extra)(fn))
 
 
 def _quiet(dispatcher):
@@ -89,7 +88,9 @@ def batch_kernel(fn=None, **extra):
     with :data:`WJIT` as fast as the inlined ``prange`` body. A batch kernel holds no ``prange``
     and makes no parallel loop, so calling it from a ``prange`` body nests nothing.
     """
-    return _make(WJIT, fn, **extra)
+    if fn is None:
+        return lambda f: batch_kernel(f, **extra)
+    return _quiet(_make(WJIT, fn, **extra))
 
 
 def inline(fn):
