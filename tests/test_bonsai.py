@@ -27,6 +27,35 @@ def test_groups_respect_t_and_keep_every_reference(t):
     np.testing.assert_array_equal(hi, hi0[face])
 
 
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_plane_partition_against_numpy(axis):
+    """``rows.partition_plane`` on a middle range: the split position, the rows on each side of the
+    plane, nothing outside ``[b, e)`` moved, and each side's centroid bounds, all against numpy (the
+    doubled centroids are float32 sums, as in the kernel; the bounds are kept in registers and
+    written once, so a side grown from the wrong row, or a swap that skips one, must show here)."""
+    from bonsai_bvh.kernels.rows import partition_plane
+
+    v, f = triangle_soup(3000, seed=7 + axis, spread=20)
+    lo, hi, face = face_references(v, f)
+    lo0, hi0, face0 = lo.copy(), hi.copy(), face.copy()
+    b, e = 100, 2900
+    c = lo0 + hi0  # doubled centroids, float32
+    plane2 = np.float32(np.median(c[b:e, axis]))
+    cb = np.empty((2, 6), np.float32)
+    m = partition_plane(lo, hi, face, b, e, axis, plane2, cb[0], cb[1])
+    below = c[b:e, axis] < plane2
+    assert m - b == int(below.sum())
+    np.testing.assert_array_equal(face[:b], face0[:b])
+    np.testing.assert_array_equal(face[e:], face0[e:])
+    assert sorted(face[b:m].tolist()) == sorted(face0[b:e][below].tolist())
+    np.testing.assert_array_equal(lo, lo0[np.argsort(face0)][face])  # rows moved whole
+    np.testing.assert_array_equal(hi, hi0[np.argsort(face0)][face])
+    for side, rows in ((0, slice(b, m)), (1, slice(m, e))):
+        cs = lo[rows] + hi[rows]
+        np.testing.assert_array_equal(cb[side, :3], cs.min(axis=0))
+        np.testing.assert_array_equal(cb[side, 3:], cs.max(axis=0))
+
+
 def test_unsplittable_group_stays_whole():
     v = np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (50, 1))  # 50 identical faces
     f = np.arange(150, dtype=np.int32).reshape(-1, 3)

@@ -200,6 +200,11 @@ MUTANTS = [
            tests=BUILD, why="the orders are scrambled: wrong boxes or wrong hits"),
     Mutant("pruning threshold halved", "builders/bonsai.py", (("    thr = threshold * mean\n", "    thr = threshold * mean * 0.5\n"),),
            tests=["tests/test_quality_pins.py", "tests/test_bonsai.py"], why="more mini-tree nodes opened (the pins)"),
+    Mutant("plane partition: a swapped row not counted on the right", "kernels/rows.py",
+           (("        r0, r1, r2 = min(r0, c0), min(r1, c1), min(r2, c2)\n        s0, s1, s2 = max(s0, c0), max(s1, c1), max(s2, c2)\n"
+             "        i += 1\n", "        i += 1\n"),),
+           tests=["tests/test_bonsai.py", "tests/test_quality_pins.py"],
+           why="the right side's centroid bounds miss the rows swapped into it: other midpoints, other groups"),
     Mutant("unsplit straddler to the dearer side", "builders/sbvh.py",
            (("            d = WHOLE_LEFT if c_wl <= c_wr else WHOLE_RIGHT", "            d = WHOLE_LEFT if c_wl > c_wr else WHOLE_RIGHT"),),
            tests=["tests/test_quality_pins.py", "tests/test_sbvh.py"], why="sbvh SAH +1-2 % (the pins)"),

@@ -103,25 +103,63 @@ def midpoint_plane(cb):
 def partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb):
     """Hoare partition of rows ``[b, e)`` by doubled centroid: ``lower + upper < plane2`` on ``axis``
     first. Returns the split position; the centroid bounds of the two sides are written to
-    ``left_cb`` and ``right_cb``."""
-    clear_bounds(left_cb)
-    clear_bounds(right_cb)
+    ``left_cb`` and ``right_cb``.
+
+    The bounds are kept in locals and written once at the end: grown in ``left_cb`` and
+    ``right_cb`` per row (``add_centroid``), every row stored 12 floats, and two groups of a
+    level partitioned on two threads wrote rows of the same cache line of the level's bounds
+    array. Bonsai's midpoint partition (Crytek Sponza, 8 groups of a level) took as long at 2
+    threads as at 1 that way."""
+    l0 = l1 = l2 = r0 = r1 = r2 = INF32
+    h0 = h1 = h2 = s0 = s1 = s2 = -INF32
     i = b
     j = e - 1
     while True:
-        while i <= j and lower[i, axis] + upper[i, axis] < plane2:
-            add_centroid(left_cb, lower, upper, i)
+        while i <= j:  # rows already on the left
+            if not lower[i, axis] + upper[i, axis] < plane2:
+                break
+            c0 = lower[i, 0] + upper[i, 0]
+            c1 = lower[i, 1] + upper[i, 1]
+            c2 = lower[i, 2] + upper[i, 2]
+            l0, l1, l2 = min(l0, c0), min(l1, c1), min(l2, c2)
+            h0, h1, h2 = max(h0, c0), max(h1, c1), max(h2, c2)
             i += 1
-        while i <= j and lower[j, axis] + upper[j, axis] >= plane2:
-            add_centroid(right_cb, lower, upper, j)
+        while i <= j:  # rows already on the right
+            if lower[j, axis] + upper[j, axis] < plane2:
+                break
+            c0 = lower[j, 0] + upper[j, 0]
+            c1 = lower[j, 1] + upper[j, 1]
+            c2 = lower[j, 2] + upper[j, 2]
+            r0, r1, r2 = min(r0, c0), min(r1, c1), min(r2, c2)
+            s0, s1, s2 = max(s0, c0), max(s1, c1), max(s2, c2)
             j -= 1
         if i >= j:
             break
-        swap_rows(lower, upper, face, i, j)
-        add_centroid(left_cb, lower, upper, i)
-        add_centroid(right_cb, lower, upper, j)
+        # row i belongs right and row j left: exchange them, then grow each side by its new row
+        for c in range(3):
+            t = lower[i, c]
+            lower[i, c] = lower[j, c]
+            lower[j, c] = t
+            t = upper[i, c]
+            upper[i, c] = upper[j, c]
+            upper[j, c] = t
+        f = face[i]
+        face[i] = face[j]
+        face[j] = f
+        c0 = lower[i, 0] + upper[i, 0]
+        c1 = lower[i, 1] + upper[i, 1]
+        c2 = lower[i, 2] + upper[i, 2]
+        l0, l1, l2 = min(l0, c0), min(l1, c1), min(l2, c2)
+        h0, h1, h2 = max(h0, c0), max(h1, c1), max(h2, c2)
+        c0 = lower[j, 0] + upper[j, 0]
+        c1 = lower[j, 1] + upper[j, 1]
+        c2 = lower[j, 2] + upper[j, 2]
+        r0, r1, r2 = min(r0, c0), min(r1, c1), min(r2, c2)
+        s0, s1, s2 = max(s0, c0), max(s1, c1), max(s2, c2)
         i += 1
         j -= 1
+    left_cb[0], left_cb[1], left_cb[2], left_cb[3], left_cb[4], left_cb[5] = l0, l1, l2, h0, h1, h2
+    right_cb[0], right_cb[1], right_cb[2], right_cb[3], right_cb[4], right_cb[5] = r0, r1, r2, s0, s1, s2
     return i
 
 
