@@ -9,7 +9,7 @@ import pytest
 from numba import njit, prange
 
 from bonsai_bvh._runtime import thread_limit
-from bonsai_bvh.kernels.tasks import fetch_add, new_counter, next_task, workers
+from bonsai_bvh.kernels.tasks import fetch_add, new_counter, next_block, next_task, workers
 
 
 @njit(parallel=True)
@@ -25,6 +25,18 @@ def _take_all(n_tasks, spins, done, ran_on):
                 x = x * 0.999 + 1.0
             done[i] += 1 if x >= 0.0 else 2
             ran_on[i] = numba.np.ufunc.parallel._get_thread_id()
+
+
+@njit(parallel=True)
+def _take_blocks(n_items, block, done):
+    counter = new_counter()
+    for _w in prange(workers((n_items + block - 1) // block)):
+        while True:
+            lo, hi = next_block(counter, n_items, block)
+            if lo >= hi:
+                break
+            for i in range(lo, hi):
+                done[i] += 1
 
 
 @njit(parallel=True)
@@ -44,6 +56,16 @@ def test_every_task_runs_once(threads, n_tasks):
     with thread_limit(min(threads, numba.config.NUMBA_NUM_THREADS)):
         _take_all(n_tasks, spins, done, ran_on)
     np.testing.assert_array_equal(done, 1)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("n_items, block", [(0, 4), (1, 4), (4, 4), (5, 4), (1000, 64), (1000, 1), (999, 1000)])
+def test_every_item_of_every_block_runs_once(threads, n_items, block):
+    done = np.zeros(n_items + 8, np.int64)  # room behind the items: a block running past them shows
+    with thread_limit(min(threads, numba.config.NUMBA_NUM_THREADS)):
+        _take_blocks(n_items, block, done)
+    np.testing.assert_array_equal(done[:n_items], 1)
+    np.testing.assert_array_equal(done[n_items:], 0)
 
 
 def test_the_counter_is_atomic():

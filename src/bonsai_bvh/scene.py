@@ -27,7 +27,7 @@ from numba import prange
 from . import _validate
 from ._runtime import thread_limit
 from .kernels.jit import batch_kernel, inline, parallel_kernel
-from .kernels.tasks import new_counter, next_task, workers
+from .kernels.tasks import new_counter, next_block, workers
 from .queries._common import BLOCK, F0, chunks, slab
 from .traversal.triangle import leaf_triangles, ray_setup, watertight
 
@@ -194,7 +194,6 @@ def _scene_worker(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst
     """One worker of ``_scene_batch``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
     width = max(tc.shape[1], oc.shape[1])
-    n_blocks = (n + block - 1) // block
     st_node = np.empty(n_top, np.int32)
     st_cnt = np.empty(n_top, np.int32)
     st_t = np.empty(n_top, np.float32)
@@ -205,10 +204,10 @@ def _scene_worker(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst
     hit_c = np.empty(width, np.int32)
     hit_n = np.empty(width, np.int32)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             t, f, u, v, k = scene_closest_one(tb, tc, tn, top_ref, ob, oc, on, tri, ref_face, obj_root, inst_obj,
                                               inv,
                                               org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],

@@ -74,3 +74,19 @@ def next_task(counter, n_tasks):
     """The next task's index, or -1 when all ``n_tasks`` have been taken."""
     i = fetch_add(counter, 1)
     return i if i < n_tasks else -1
+
+
+@inline
+def next_block(counter, n_items, block):
+    """The next block of ``block`` items of ``n_items`` as ``(lo, hi)``: items ``lo .. hi - 1``;
+    ``lo >= hi`` when every item has been taken. The loop of a worker over blocks of rays::
+
+        while True:
+            lo, hi = next_block(counter, n, block)
+            if lo >= hi:
+                break
+            for i in range(lo, hi):
+                ...  # item i
+    """
+    lo = fetch_add(counter, 1) * block
+    return lo, min(n_items, lo + block)

@@ -24,7 +24,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, parallel_kernel
-from ..kernels.tasks import new_counter, next_task, workers
+from ..kernels.tasks import new_counter, next_block, next_task, workers
 from ..traversal.triangle import ray_setup, watertight
 from ._common import BLOCK, F0, chunks, half_open, slab
 
@@ -123,14 +123,13 @@ def _pass1_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, 
     """One worker of ``_pass1``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
     cap = buf_t.shape[1]
-    n_blocks = (n + block - 1) // block
     st_node = np.empty(n_stack, np.int32)
     st_cnt = np.empty(n_stack, np.int32)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             k = all_one(bounds, child, count, tri, ref_face, org[i, 0], org[i, 1], org[i, 2],
                         dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt,
                         buf_t[i], buf_f[i], buf_u[i], buf_v[i], cap)
@@ -247,14 +246,13 @@ def count_one(bounds, child, count, tri, ox, oy, oz, dx, dy, dz, t_min, t_max, u
 def _count_worker(bounds, child, count, tri, org, dirs, t_min, t_max, unique, n_stack, block, counter, out):
     """One worker of ``_count_batch``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
-    n_blocks = (n + block - 1) // block
     st_node = np.empty(n_stack, np.int32)
     st_cnt = np.empty(n_stack, np.int32)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             out[i] = count_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
                                dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], unique, st_node, st_cnt)
 

@@ -19,7 +19,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, parallel_kernel
-from ..kernels.tasks import new_counter, next_task, workers
+from ..kernels.tasks import new_counter, next_block, workers
 from ._common import BLOCK, chunks
 
 
@@ -232,7 +232,6 @@ def _closest_worker(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, b
     """One worker of ``_closest_batch``: blocks of points taken from ``counter`` until none is left."""
     n = pts.shape[0]
     width = child.shape[1]
-    n_blocks = (n + block - 1) // block
     st_node = np.empty(n_stack, np.int32)
     st_cnt = np.empty(n_stack, np.int32)
     st_d = np.empty(n_stack, np.float64)
@@ -240,10 +239,10 @@ def _closest_worker(bounds, child, count, tri, ref_face, pts, max_d2, n_stack, b
     hit_c = np.empty(width, np.int32)
     hit_n = np.empty(width, np.int32)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             px = pts[i, 0]
             py = pts[i, 1]
             pz = pts[i, 2]

@@ -34,7 +34,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, parallel_kernel
-from ..kernels.tasks import new_counter, next_task, workers
+from ..kernels.tasks import new_counter, next_block, workers
 from ._common import BLOCK, TreeSchedule, chunks, owner_references
 
 INV_4PI = 1.0 / (4.0 * np.pi)
@@ -297,13 +297,12 @@ def _winding_worker(first, count, tri, center, normal, moment, radius, owned, pt
                     out):
     """One worker of ``_winding_batch``: blocks of points taken from ``counter`` until none is left."""
     n = pts.shape[0]
-    n_blocks = (n + block - 1) // block
     stack = np.empty(n_stack, np.int64)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             out[i] = winding_one(first, count, tri, center, normal, moment, radius, owned,
                                  pts[i, 0], pts[i, 1], pts[i, 2], beta2, stack)
 

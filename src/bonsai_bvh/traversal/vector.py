@@ -37,7 +37,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
-from ..kernels.tasks import new_counter, next_task, workers
+from ..kernels.tasks import new_counter, next_block, workers
 from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, prefetch,
                             splat4f, splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
 from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup, watertight9
@@ -432,13 +432,12 @@ def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block
                    out_v, out_stats):
     """One worker of ``closest_batch``: blocks of rays taken from ``counter`` until none is left."""
     n = org.shape[0]
-    n_blocks = (n + block - 1) // block
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
                                                dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t,
                                                dist, hd, hc, hn, hs, rk)
@@ -449,13 +448,12 @@ def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block
 def any_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats):
     """One worker of ``any_batch`` (see ``closest_worker``)."""
     n = org.shape[0]
-    n_blocks = (n + block - 1) // block
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             h, vis, tst = any_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1],
                                   dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, dist, hd, hc, hn, hs, rk)
             store_any(i, h, vis, tst, out_hit, out_stats)

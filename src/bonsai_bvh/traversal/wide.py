@@ -23,7 +23,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, parallel_kernel
-from ..kernels.tasks import new_counter, next_task, workers
+from ..kernels.tasks import new_counter, next_block, workers
 from .triangle import ray_setup, watertight
 
 ROBUST = np.float32(2.0 * 3.0 * 2.0**-24 / (1.0 - 3.0 * 2.0**-24))
@@ -240,7 +240,6 @@ def closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max,
     """One worker of ``closest_batch``: blocks of rays taken from ``counter`` until none is left,
     with its own stack and scratch."""
     n = org.shape[0]
-    n_blocks = (n + block - 1) // block
     st_node = np.empty(n_stack, np.int32)
     st_cnt = np.empty(n_stack, np.int32)
     st_t = np.empty(n_stack, np.float32)
@@ -250,10 +249,10 @@ def closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max,
     e0 = np.empty(child.shape[1], np.float32)
     e1 = np.empty(child.shape[1], np.float32)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             t, f, u, v, vis, tst = closest_one(bounds, child, count, tri, ref_face,
                                                org[i, 0], org[i, 1], org[i, 2], dirs[i, 0], dirs[i, 1], dirs[i, 2],
                                                t_min[i], t_max[i], st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0,
@@ -265,7 +264,6 @@ def closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max,
 def any_worker(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats):
     """One worker of ``any_batch`` (see ``closest_worker``)."""
     n = org.shape[0]
-    n_blocks = (n + block - 1) // block
     st_node = np.empty(n_stack, np.int32)
     st_cnt = np.empty(n_stack, np.int32)
     hit_d = np.empty(child.shape[1], np.float32)
@@ -274,10 +272,10 @@ def any_worker(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, bloc
     e0 = np.empty(child.shape[1], np.float32)
     e1 = np.empty(child.shape[1], np.float32)
     while True:
-        bi = next_task(counter, n_blocks)
-        if bi < 0:
+        lo, hi = next_block(counter, n, block)
+        if lo >= hi:
             break
-        for i in range(bi * block, min(n, (bi + 1) * block)):
+        for i in range(lo, hi):
             h, vis, tst = any_one(bounds, child, count, tri, org[i, 0], org[i, 1], org[i, 2],
                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt,
                                   hit_d, hit_c, hit_n, e0, e1)
