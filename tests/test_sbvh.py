@@ -401,3 +401,38 @@ def test_chop_bins_are_the_boxes_of_the_triangles_parts_in_each_slab(seed):
                     want[:3, j] = np.minimum(want[:3, j], blo[perm])
                     want[3:, j] = np.maximum(want[3:, j], bhi[perm])
         np.testing.assert_allclose(got[a], want, atol=2e-6, err_msg=f"axis {a}")
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_object_partition_against_numpy(flip):
+    """``partition_bins``: the boundary, each side's rows (by the bin formula, float32), nothing
+    outside ``[b, e)`` moved, each side's centroid bounds and its sum of half areas, against numpy
+    (the bounds are kept in locals and written once: a side grown from the wrong row shows here)."""
+    from bonsai_bvh.kernels.aabb import face_references
+
+    v, f = triangle_soup(3000, seed=11, spread=20)
+    lo, hi, face = face_references(v, f)
+    lo0, hi0, face0 = lo.copy(), hi.copy(), face.copy()
+    b, e, axis, nb, split = 50, 2950, 1, 16, 7
+    c = lo0 + hi0  # doubled centroids, float32 as in the kernel
+    cmin = np.float32(c[b:e, axis].min())
+    scale = np.float32(nb) / (np.float32(c[b:e, axis].max()) - cmin)
+    bins = np.clip((c[b:e, axis] - cmin) * scale, 0, nb - 1).astype(np.int64)  # clamp in float, as bin_index
+    first_side = (bins < split) != flip
+    cb = np.empty((2, 6), np.float32)
+    m, a_below, a_above = S.partition_bins(lo, hi, face, b, e, axis, split, cmin, scale, nb, cb, flip)
+    assert m - b == int(first_side.sum())
+    np.testing.assert_array_equal(face[:b], face0[:b])
+    np.testing.assert_array_equal(face[e:], face0[e:])
+    assert sorted(face[b:m].tolist()) == sorted(face0[b:e][first_side].tolist())
+    inv = np.argsort(face0)
+    np.testing.assert_array_equal(lo, lo0[inv][face])
+    np.testing.assert_array_equal(hi, hi0[inv][face])
+    d = (hi.astype(np.float64) - lo.astype(np.float64))
+    half = d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0]
+    below, above = (slice(m, e), slice(b, m)) if flip else (slice(b, m), slice(m, e))
+    np.testing.assert_allclose([a_below, a_above], [half[below].sum(), half[above].sum()], rtol=1e-5)
+    for k, rows in ((0, below), (1, above)):
+        cs = lo[rows] + hi[rows]
+        np.testing.assert_array_equal(cb[k, :3], cs.min(axis=0))
+        np.testing.assert_array_equal(cb[k, 3:], cs.max(axis=0))

@@ -205,6 +205,12 @@ MUTANTS = [
              "        i += 1\n", "        i += 1\n"),),
            tests=["tests/test_bonsai.py", "tests/test_quality_pins.py"],
            why="the right side's centroid bounds miss the rows swapped into it: other midpoints, other groups"),
+    Mutant("object partition: a swapped row not counted on the second side", "builders/sbvh.py",
+           (("        c0, c1, c2 = lower[j, 0] + upper[j, 0], lower[j, 1] + upper[j, 1], lower[j, 2] + upper[j, 2]\n"
+             "        r0, r1, r2, s0, s1, s2 = min(r0, c0), min(r1, c1), min(r2, c2), max(s0, c0), max(s1, c1), max(s2, c2)\n"
+             "        a_first", "        a_first"),),
+           tests=["tests/test_sbvh.py", "tests/test_quality_pins.py"],
+           why="a child's centroid bounds miss the rows swapped into it: other bins below it"),
     Mutant("unsplit straddler to the dearer side", "builders/sbvh.py",
            (("            d = WHOLE_LEFT if c_wl <= c_wr else WHOLE_RIGHT", "            d = WHOLE_LEFT if c_wl > c_wr else WHOLE_RIGHT"),),
            tests=["tests/test_quality_pins.py", "tests/test_sbvh.py"], why="sbvh SAH +1-2 % (the pins)"),

@@ -83,7 +83,7 @@ from ..kernels.aabb import half_area, half_area32, union_box
 from ..kernels.clip import clip_box, tri_coords
 from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
-from ..kernels.rows import (REF_BYTES, add_centroid, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
+from ..kernels.rows import (REF_BYTES, box_area, centroid_bounds, grow_box, grown_area, move_rows_up,
                             rows_box, swap_rows)
 from ..kernels.sah import make_leaf, small_leaf
 from ..kernels.simd import (ge_mask, gt_mask, le_mask, load8f, lt_mask, splat4f, splat8f, store8f, vadd, vget, vmax,
@@ -543,36 +543,45 @@ def partition_bins(lower, upper, face, b, e, axis, split_bin, cmin, scale, nb, c
     """Hoare partition of rows ``[b, e)`` by centroid bin (``binned.partition_rows``), the rows of
     bins below ``split_bin`` first, or (``flip``) last. Returns ``(boundary, area_below,
     area_above)``: the sums of the half areas of the references' boxes on both sides; the centroid
-    bounds of the rows below / above ``split_bin`` go to ``child_cb[0]`` / ``child_cb[1]``."""
-    for sd in range(2):
-        for c in range(3):
-            child_cb[sd, c] = INF32
-            child_cb[sd, 3 + c] = -INF32
-    k = 1 if flip else 0
-    first = child_cb[k]
-    second = child_cb[1 - k]
+    bounds of the rows below / above ``split_bin`` go to ``child_cb[0]`` / ``child_cb[1]``. Both
+    sides' bounds are kept in locals and written once (``rows.partition_plane``)."""
+    l0 = l1 = l2 = r0 = r1 = r2 = INF32  # the first side's bounds (l, h), the second's (r, s)
+    h0 = h1 = h2 = s0 = s1 = s2 = -INF32
     a_first = 0.0
     a_second = 0.0
     i = b
     j = e - 1
     while True:
-        while i <= j and (bin_index(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin) != flip:
-            add_centroid(first, lower, upper, i)
+        while i <= j:
+            if (bin_index(lower[i, axis] + upper[i, axis], cmin, scale, nb) < split_bin) == flip:
+                break
+            c0, c1, c2 = lower[i, 0] + upper[i, 0], lower[i, 1] + upper[i, 1], lower[i, 2] + upper[i, 2]
+            l0, l1, l2, h0, h1, h2 = min(l0, c0), min(l1, c1), min(l2, c2), max(h0, c0), max(h1, c1), max(h2, c2)
             a_first += half_area32(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
             i += 1
-        while i <= j and (bin_index(lower[j, axis] + upper[j, axis], cmin, scale, nb) < split_bin) == flip:
-            add_centroid(second, lower, upper, j)
+        while i <= j:
+            if (bin_index(lower[j, axis] + upper[j, axis], cmin, scale, nb) < split_bin) != flip:
+                break
+            c0, c1, c2 = lower[j, 0] + upper[j, 0], lower[j, 1] + upper[j, 1], lower[j, 2] + upper[j, 2]
+            r0, r1, r2, s0, s1, s2 = min(r0, c0), min(r1, c1), min(r2, c2), max(s0, c0), max(s1, c1), max(s2, c2)
             a_second += half_area32(lower[j, 0], lower[j, 1], lower[j, 2], upper[j, 0], upper[j, 1], upper[j, 2])
             j -= 1
         if i >= j:
             break
         swap_rows(lower, upper, face, i, j)
-        add_centroid(first, lower, upper, i)
-        add_centroid(second, lower, upper, j)
+        c0, c1, c2 = lower[i, 0] + upper[i, 0], lower[i, 1] + upper[i, 1], lower[i, 2] + upper[i, 2]
+        l0, l1, l2, h0, h1, h2 = min(l0, c0), min(l1, c1), min(l2, c2), max(h0, c0), max(h1, c1), max(h2, c2)
+        c0, c1, c2 = lower[j, 0] + upper[j, 0], lower[j, 1] + upper[j, 1], lower[j, 2] + upper[j, 2]
+        r0, r1, r2, s0, s1, s2 = min(r0, c0), min(r1, c1), min(r2, c2), max(s0, c0), max(s1, c1), max(s2, c2)
         a_first += half_area32(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2])
         a_second += half_area32(lower[j, 0], lower[j, 1], lower[j, 2], upper[j, 0], upper[j, 1], upper[j, 2])
         i += 1
         j -= 1
+    k = 1 if flip else 0
+    child_cb[k, 0], child_cb[k, 1], child_cb[k, 2] = l0, l1, l2
+    child_cb[k, 3], child_cb[k, 4], child_cb[k, 5] = h0, h1, h2
+    child_cb[1 - k, 0], child_cb[1 - k, 1], child_cb[1 - k, 2] = r0, r1, r2
+    child_cb[1 - k, 3], child_cb[1 - k, 4], child_cb[1 - k, 5] = s0, s1, s2
     if flip:
         return i, a_second, a_first
     return i, a_first, a_second
