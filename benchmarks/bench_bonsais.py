@@ -1,9 +1,10 @@
 """Compare builder configurations by deterministic measures: SAH, references per triangle, trace
-work per ray (node visits + triangle tests, 4-wide BVH) over several views per scene, and build
-time (median of ``--repeats`` builds after a warm-up) and the builder's own memory report.
+work per ray (node visits + triangle tests at ``--width``, by default the tracer's own: 8 with
+AVX2, else 4) over several views per scene, and build time (median of ``--repeats`` builds after a
+warm-up) and the builder's own memory report.
 
     python benchmarks/bench_bonsais.py [SCENE ...] --config NAME=METHOD[:JSON options] ... \\
-        [--size 256] [--views 4] [--repeats 3] [--json out.json]
+        [--size 256] [--views 4] [--repeats 3] [--width 4] [--json out.json]
 
 Each scene's rays (``suite.make_rays`` with ``n_views`` cameras: the chosen one and the same
 turned by equal steps about the vertical axis, ``views.camera_set``) are made once and shared by
@@ -49,17 +50,19 @@ def parse_config(text: str):
     return name, method or name, json.loads(opts) if opts else {}
 
 
-def work(bvh, rays):
-    """Node visits + triangle tests per ray for each of ``report.WORK_SETS``."""
+def work(bvh, rays, width=None):
+    """Node visits + triangle tests per ray for each of ``report.WORK_SETS`` (``width``: that of the
+    BVH traced, default the tracer's on this machine)."""
     out = []
+    kw = {} if width is None else {"width": width}
     for name, kind in WORK_SETS:
         o, d, tmax = rays[name]
-        st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=kind == "any")
+        st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=kind == "any", **kw)
         out.append(st["mean_node_visits"] + st["mean_triangle_tests"])
     return out
 
 
-def measure(mesh, rays, method, options, repeats):
+def measure(mesh, rays, method, options, repeats, width=None):
     bonsai_bvh.build(mesh, method=method, **options)  # warm-up
     times = []
     bvh = None
@@ -70,7 +73,7 @@ def measure(mesh, rays, method, options, repeats):
     st = bvh.build_stats
     mem = {k: v for k, v in st.items() if "bytes" in k}
     return {"sah": bvh.sah(), "references_per_triangle": bvh.n_references / bvh.n_triangles,
-            "build_seconds": float(np.median(times)), "work": work(bvh, rays), "tree_bytes": bvh.nbytes,
+            "build_seconds": float(np.median(times)), "work": work(bvh, rays, width), "tree_bytes": bvh.nbytes,
             "memory": mem, "stats": {k: v for k, v in st.items() if isinstance(v, (int, float, bool))}}
 
 
@@ -85,6 +88,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--width", type=int, help="BVH width of the work counts (default: the tracer's, 8 with AVX2)")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     configs = [parse_config(c) for c in a.config]
@@ -94,7 +98,7 @@ def main(argv=None):
         rays = make_rays(mesh, a.size, 0.1, n_views=a.views)
         res = {"scene": Path(p).name, "triangles": mesh.n_triangles, "views": rays["views"], "configs": {}}
         for name, method, opts in configs:
-            r = measure(mesh, rays, method, opts, a.repeats)
+            r = measure(mesh, rays, method, opts, a.repeats, a.width)
             res["configs"][name] = dict(r, method=method, options=opts)
             print(f"{res['scene'][:22]:>22} {name:>14}: SAH {r['sah']:7.2f} refs {r['references_per_triangle']:.3f} "
                   f"work {' / '.join(f'{w:6.2f}' for w in r['work'])} build {r['build_seconds'] * 1e3:7.1f} ms "

@@ -190,9 +190,10 @@ class BonsaiSOptions(BonsaiOptions):
     huge_mode: str = option("keep", "what huge_straddler does: 'keep' the straddler whole; 'aside': leave every "
                             "huge row out of the costs, always split huge straddlers, and give each huge row a "
                             "top-tree leaf of its own", "choice", None, None, choices=("keep", "aside"))
-    partition_planes: int = option(16, "candidate planes of the partition besides the midpoint: with k > 0 the "
+    partition_planes: int = option(0, "candidate planes of the partition besides the midpoint: with k > 0 the "
                                    "best of k object bins and of k spatial bins per axis, the cheapest outcome "
-                                   "wins (0: the midpoint only, the paper)", "int", 0, 64)
+                                   "wins (0: the midpoint only, the paper; 16 on 3 levels cost 35 % more build "
+                                   "time for 1-3 % more work per ray, 8-wide)", "int", 0, 64)
     plane_levels: int = option(3, "partition_planes applies to the first this many levels of the partition "
                                "(the midpoint below; on every level it cost Staircase 44 % more work per ray)",
                                "int", 1, 64)

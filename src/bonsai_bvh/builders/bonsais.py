@@ -9,12 +9,13 @@ faces; a face may appear in several leaves.
 
 Beyond the paper (issue 13, defaults chosen by the work per ray over 4 views of each of the 14
 scenes, ``benchmarks/bench_bonsais.py``): the partition takes the cheapest of keeping all, splitting
-all and deciding per straddler (``split_mode="mixed"``), evaluates 16 binned object and spatial
-candidate planes besides the midpoint on its first 3 levels, and the top tree gets two passes of
-treelet restructuring. Work per primary / AO / diffuse ray 0.892 / 0.889 / 0.869 -> 0.852 / 0.865 /
-0.856 of the full sweep's (SBVH 0.871 / 0.869 / 0.843), SAH 0.917 -> 0.869 of the sweep's (SBVH
-0.916), 9.5 % extra references; no scene does more than 1.05 times the sweep's work (before:
-Contemporary Bathroom 1.15, White Room 1.12). The details are in ``split_partition.py``.
+all and deciding per straddler (``split_mode="mixed"``), and the top tree gets two passes of
+treelet restructuring. ``partition_planes=k`` adds ``k`` binned object and spatial candidate planes
+besides the midpoint on the first ``plane_levels`` levels. With 4-wide nodes and single-triangle
+leaves (issue 13) 16 planes on 3 levels lowered the work per ray; with today's 8-wide nodes and
+4-triangle leaf blocks they raise it, so the default is the paper's midpoint only (see
+``split_partition.py``). Work per primary / AO / diffuse ray against the full sweep's, 8-wide:
+0.849 / 0.839 / 0.844 (SBVH 0.877 / 0.879 / 0.845), the worst scene 1.11 / 1.23 / 1.04.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Bonsai's midpoint partition (``bonsai.py`` phase A) becomes a partition over ref
 split triangles. For each group, level by level (DESIGN.md section 3.2):
 
 1. **Plane**: the middle of the widest axis of the group's centroid bounds (axis ``d``, ``p``);
-   with ``partition_planes=k`` (bonsais' default: 16, on the first ``plane_levels=3`` levels) also
+   with ``partition_planes=k`` (bonsais' default: 0; on the first ``plane_levels=3`` levels) also
    the best of ``k`` object bins over the centroids and the best of ``k`` spatial bins over the
    group's box (triangles clipped into the bins, as the SBVH); each candidate goes through steps
    2-4 and the cheapest outcome wins (:func:`decide_group`).
@@ -35,6 +35,16 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
    within 1 %; the candidate planes bring Classroom to 3.20 without that loss, so the rule is off.
    ``huge_mode="aside"`` was worse (Classroom 6.37). ``shrink_one_sided`` changed no tree on the 6
    scenes tried (the clipped boxes are tight enough that one-piece straddlers do not occur).
+
+   **Measured again** (commit f03d961's code, the 14 scenes, 4 views of 256 x 256, the tracer's
+   8-wide nodes and 4-triangle leaf blocks, geometric means; ``bench_bonsais.py``): against the
+   midpoint only, 16 planes on 3 levels give SAH 0.987 but 1.013 / 1.032 / 1.022 of the work per
+   primary / AO / diffuse ray, and a build 1.35 times as long (at 4 wide the midpoint does
+   1.019 / 0.975 / 0.986 of their work). Against the full sweep, 8-wide: the midpoint 0.849 /
+   0.839 / 0.844, worst scene 1.11 / 1.23 / 1.04 (Country Kitchen, Contemporary Bathroom); 16
+   planes 0.860 / 0.866 / 0.862, worst 1.23 / 1.65 / 1.22 (Contemporary Bathroom); 16 planes on
+   the first level only 0.852 / 0.845 / 0.857, build 0.85; SBVH 0.877 / 0.879 / 0.845. So
+   bonsais' default is now ``partition_planes=0``.
 5. Recurse until groups hold at most ``T`` references; then Bonsai's phases B-D.
 
 Each level's groups are decided in parallel (:func:`decide_level`); on the levels with candidate
