@@ -136,16 +136,7 @@ def partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb):
         if i >= j:
             break
         # row i belongs right and row j left: exchange them, then grow each side by its new row
-        for c in range(3):
-            t = lower[i, c]
-            lower[i, c] = lower[j, c]
-            lower[j, c] = t
-            t = upper[i, c]
-            upper[i, c] = upper[j, c]
-            upper[j, c] = t
-        f = face[i]
-        face[i] = face[j]
-        face[j] = f
+        swap_rows(lower, upper, face, i, j)
         c0 = lower[i, 0] + upper[i, 0]
         c1 = lower[i, 1] + upper[i, 1]
         c2 = lower[i, 2] + upper[i, 2]
