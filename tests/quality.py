@@ -30,6 +30,17 @@ TOLERANCE = 1e-3
 """Relative tolerance of every pinned value (the values are deterministic: it only absorbs
 differences of float rounding between machines)."""
 WIDTHS = (2, 4, 8)
+EXTRA = {"bonsai/sweep_mini_trees": ("bonsai", {"mini_trees": "sweep"})}
+"""Pinned configurations beyond every method's defaults, ``name -> (method, options)``: code paths
+that no default takes any more (Bonsai's mini trees by the paper's sweep)."""
+
+
+def configurations() -> dict:
+    """Every pinned configuration, ``name -> (method, options)``: each method with its defaults,
+    then :data:`EXTRA`."""
+    import bonsai_bvh
+
+    return {**{m: (m, {}) for m in bonsai_bvh.methods()}, **EXTRA}
 
 
 def _generated():
@@ -78,10 +89,11 @@ def ray_sets(v):
 
 
 def measure(v, f, method: str) -> dict:
-    """The pinned values of one builder on one mesh."""
+    """The pinned values of one configuration (a method, or a name of :data:`EXTRA`) on one mesh."""
     import bonsai_bvh
 
-    bvh = bonsai_bvh.build(v, f, method=method)
+    name, opts = configurations().get(method, (method, {}))
+    bvh = bonsai_bvh.build(v, f, method=name, **opts)
     (co, cd), (ro, rd) = ray_sets(v)
     out = {"sah": bvh.sah(), "references": bvh.n_references, "nodes": bvh.n_nodes, "depth": bvh.depth}
     for w in WIDTHS:
@@ -123,12 +135,10 @@ def read_pins() -> dict:
 
 
 def main(argv=None) -> int:
-    import bonsai_bvh
-
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--update", action="store_true", help="write the measured values into the pins file")
     ap.add_argument("--show", action="store_true", help="print what differs from the pins")
-    ap.add_argument("--methods", default=",".join(bonsai_bvh.methods()))
+    ap.add_argument("--methods", default=",".join(configurations()), help="methods or EXTRA names")
     ap.add_argument("--scenes", default=",".join(scene_names()))
     args = ap.parse_args(argv)
     pins = read_pins()

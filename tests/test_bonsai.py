@@ -202,21 +202,25 @@ def test_treelet_optimum_on_small_trees():
 
 
 @pytest.mark.parametrize("method", ["bonsai", "bonsais"])
-def test_binned_mini_trees(method):
-    """``mini_trees="binned"``: every group built by binned SAH over its rows (vector kernels);
-    a sound tree, exact hits, and an SAH near the sweep's."""
+def test_both_kinds_of_mini_trees(method):
+    """``mini_trees="binned"`` (the default: every group built by binned SAH over its rows) and
+    ``"sweep"`` (the paper's improved sweep): sound trees, exact hits, other trees with SAHs
+    within 5 % of each other."""
     from conftest import rays_at, triangle_soup
     from reference import brute_force_closest
 
     v, f = triangle_soup(30000, seed=3, spread=40)
-    sweep = bonsai_bvh.build(v, f, method=method)
-    bvh = bonsai_bvh.build(v, f, method=method, mini_trees="binned")
-    assert bvh.check() == []
-    assert bvh.options["mini_trees"] == "binned"
-    assert bvh.sah() <= 1.05 * sweep.sah()
+    binned = bonsai_bvh.build(v, f, method=method)
+    sweep = bonsai_bvh.build(v, f, method=method, mini_trees="sweep")
+    assert binned.options["mini_trees"] == "binned" and sweep.options["mini_trees"] == "sweep"
     o, d = rays_at(v, 300, seed=4)
     ref = brute_force_closest(v, f, o, d)
-    np.testing.assert_array_equal(bvh.intersect(o, d).face, ref[1])
-    np.testing.assert_array_equal(bvh.intersect(o, d).t, ref[0])
+    for bvh in (binned, sweep):
+        assert bvh.check() == []
+        np.testing.assert_array_equal(bvh.intersect(o, d).face, ref[1])
+        np.testing.assert_array_equal(bvh.intersect(o, d).t, ref[0])
+    assert binned.sah() != sweep.sah() and abs(binned.sah() / sweep.sah() - 1) < 0.05  # the option is used
+    # the scratch each reports: 32 bytes of rows per reference against the sweep's 101
+    assert binned.build_stats["allocated_bytes"] < sweep.build_stats["allocated_bytes"]
     with pytest.raises(ValueError, match="mini_trees must be one of"):
         bonsai_bvh.build(v, f, method=method, mini_trees="median")

@@ -8,7 +8,6 @@ from __future__ import annotations
 import pytest
 import quality
 
-import bonsai_bvh
 
 PINS = quality.read_pins()
 
@@ -21,7 +20,7 @@ def scene(request):
     return request.param, mesh
 
 
-@pytest.mark.parametrize("method", bonsai_bvh.methods())
+@pytest.mark.parametrize("method", list(quality.configurations()))
 def test_quality_is_as_pinned(method, scene):
     name, (v, f) = scene
     pinned = PINS.get(name, {}).get(method)

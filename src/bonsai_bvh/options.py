@@ -150,8 +150,8 @@ def make_options(options_cls: type[BuildOptions], method: str, options: BuildOpt
 
 @dataclass(frozen=True)
 class BonsaiOptions(BuildOptions):
-    """Bonsai mini trees (JCGT 2015): midpoint partition into groups, sweep SAH mini trees in
-    parallel, pruning, sweep SAH top tree."""
+    """Bonsai mini trees (JCGT 2015): midpoint partition into groups, mini trees in parallel (binned
+    SAH by default, the paper's sweep SAH as an option), pruning, sweep SAH top tree."""
 
     mini_tree_size: int | str = option("auto", "largest group of the midpoint partition (mini tree size T); "
                                        "'auto': the power of two nearest N/256 (bonsai) or N/128 (bonsais) "
@@ -165,9 +165,10 @@ class BonsaiOptions(BuildOptions):
     top_treelets: int = option(2, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
                                "the top tree (0: the sweep's top tree as it is; 2 measured: bonsai's SAH -4 %, work "
                                "per ray -3 to -4 % on the 14 scenes)", "int", 0, 16)
-    mini_trees: str = option("sweep", "how each group's mini tree is built: 'sweep' (the paper's improved sweep "
-                             "SAH) or 'binned' (binned SAH over 32-byte rows, vector code)", "choice", None, None,
-                             choices=("sweep", "binned"))
+    mini_trees: str = option("binned", "how each group's mini tree is built: 'binned' (binned SAH over 32-byte "
+                             "rows, the binned builder's vector kernels; measured on the 14 scenes, 8-wide: work "
+                             "per ray 0.99-1.00 of the sweep's, build 0.81-0.85) or 'sweep' (the paper's improved "
+                             "sweep SAH)", "choice", None, None, choices=("binned", "sweep"))
 
 
 @dataclass(frozen=True)

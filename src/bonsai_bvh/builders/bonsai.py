@@ -10,9 +10,17 @@ A. **Partition by midpoints.** Recursively split a group of references at the mi
    Level by level, one ``prange`` over the groups of a level; each partition pass also yields
    the children's centroid bounds.
 B. **Mini trees in parallel.** ``prange`` over the groups (largest first, handed out one at a
-   time). Each group is sorted once per axis (radix sort) and built by the "improved sweep"
-   (``sweep.sweep_subtree``: full sweep SAH, orders kept by stable partitions). Group ``[b, e)``
-   owns the pool region ``[2b, 2e - 1)``.
+   time). Group ``[b, e)`` owns the pool region ``[2b, 2e - 1)``. By default
+   (``mini_trees="binned"``) each group is packed into 32-byte rows and built by binned SAH
+   (``binned.binned_subtree``, the binned builder's vector kernels). With ``mini_trees="sweep"``
+   each group is sorted once per axis (radix sort) and built by the paper's "improved sweep"
+   (``sweep.sweep_subtree``: full sweep SAH, orders kept by stable partitions). Measured on the
+   14 scenes with 4 views each at the tracer's width (8-wide, 4-triangle leaf blocks;
+   ``benchmarks/bench_bonsais.py``), binned against sweep mini trees: work per primary / AO /
+   diffuse ray 0.996 / 0.996 / 0.998 (bonsai) and 0.991 / 0.995 / 0.996 (bonsais), SAH 0.996 and
+   0.999, build time 0.81 and 0.85. The scenes range from 0.94 to 1.04 (bonsai) and 0.87 to 1.06
+   (bonsais): with 4-triangle leaves the sweep's exact splits near the leaves no longer pay for
+   its sorts and its three passes per axis and level.
 C. **Pruning.** A mini-tree node whose box area exceeds ``pruning_threshold`` times the mean
    mini-tree root area is deleted and its children promoted, recursively (a group that mixes a few
    huge triangles with many small ones makes a bad top-tree leaf). What remains are the top tree's
@@ -185,6 +193,10 @@ MINI_TREE_SCRATCH_BYTES = 32 + 12 + 4 + 4 + 4 + 8 + 4 + 1 + 4 + 28
 """Bytes per reference of ``build_group``'s scratch: packed boxes, orders, sort keys and buffers,
 the sweep's areas, flags and partition buffer, and ``reorder_rows``' copy."""
 
+BINNED_MINI_TREE_SCRATCH_BYTES = 32
+"""Bytes per reference of ``build_group_binned``'s scratch: the group's 32-byte rows (its bins and
+stack do not grow with the group)."""
+
 
 @kernel
 def build_group_binned(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf,
@@ -213,7 +225,7 @@ def build_group_binned(lower, upper, face, b, e, p_lower, p_upper, p_first, p_co
 @parallel_kernel
 def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_count, binned, n_bins, ct, ci,
                      min_leaf, max_leaf):
-    """``build_group`` (sweep SAH) or ``build_group_binned`` for every group ``(b, e)`` in parallel,
+    """``build_group_binned`` (binned SAH) or ``build_group`` (sweep SAH) for every group ``(b, e)`` in parallel,
     each worker taking the next group in the given order (``kernels/tasks.py``)."""
     n = groups.shape[0]
     counter = new_counter()
@@ -379,10 +391,11 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     if held_bytes is None:
         held_bytes = cap * REF_BYTES  # the caller's references, reordered in place
     threads = min(numba.get_num_threads(), len(groups))
-    scratch = int(np.sort(sizes)[::-1][:threads].sum()) * MINI_TREE_SCRATCH_BYTES
+    per_ref = BINNED_MINI_TREE_SCRATCH_BYTES if opts.mini_trees == "binned" else MINI_TREE_SCRATCH_BYTES
+    scratch = int(np.sort(sizes)[::-1][:threads].sum()) * per_ref
     pool_bytes = sum(a.nbytes for a in pool) + deleted.nbytes
     peak = max(int(extra_stats.get("partition_peak_bytes", 0)), held_bytes + pool_bytes + scratch)
-    allocated = int(extra_stats.get("partition_allocated_bytes", 0)) + pool_bytes + int(sizes.sum()) * MINI_TREE_SCRATCH_BYTES
+    allocated = int(extra_stats.get("partition_allocated_bytes", 0)) + pool_bytes + int(sizes.sum()) * per_ref
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
@@ -392,8 +405,8 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     return BuildResult(pool, -1, References(lower, upper, face), timer.phases, stats, head=head)
 
 
-@register_builder("bonsai", BonsaiOptions, summary="Bonsai mini trees: midpoint partition, parallel sweep SAH "
-                  "mini trees, pruning, top tree", reference="Ganestam, Barringer, Doggett, Akenine-Moller, "
+@register_builder("bonsai", BonsaiOptions, summary="Bonsai mini trees: midpoint partition, parallel binned "
+                  "(or the paper's sweep) SAH mini trees, pruning, top tree", reference="Ganestam, Barringer, Doggett, Akenine-Moller, "
                   "Bonsai, JCGT 4(3) 2015")
 def build_bonsai(refs: References, geometry, opts: BonsaiOptions, progress, workspace=None) -> BuildResult:
     return bonsai_build(refs, opts, PhaseTimer(progress), workspace=workspace)
