@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..kernels.jit import kernel
-from ..traversal.wide import any_one, closest_one
+from ..traversal.wide import any_one, closest_one, ray_scratch
 from .closest import closest_one as _closest_point_one
 
 
@@ -69,15 +69,7 @@ class QueryData(NamedTuple):
 def closest_hit(data, ox, oy, oz, dx, dy, dz, t_min, t_max):
     """Closest hit of the ray ``o + t d``, ``t_min <= t <= t_max``: ``(t, face, u, v)`` (float32,
     int, float32, float32); ``(inf, -1, 0, 0)`` for a miss."""
-    w = data.child.shape[1]
-    st_node = np.empty(data.n_stack, np.int32)
-    st_cnt = np.empty(data.n_stack, np.int32)
-    st_t = np.empty(data.n_stack, np.float32)
-    hit_d = np.empty(w, np.float32)
-    hit_c = np.empty(w, np.int32)
-    hit_n = np.empty(w, np.int32)
-    e0 = np.empty(w, np.float32)
-    e1 = np.empty(w, np.float32)
+    st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0, e1 = ray_scratch(data.n_stack, data.child.shape[1])
     t, f, u, v, _, _ = closest_one(data.bounds, data.child, data.count, data.tri, data.ref_face,
                                    np.float32(ox), np.float32(oy), np.float32(oz),
                                    np.float32(dx), np.float32(dy), np.float32(dz),
@@ -89,15 +81,11 @@ def closest_hit(data, ox, oy, oz, dx, dy, dz, t_min, t_max):
 @kernel
 def any_hit(data, ox, oy, oz, dx, dy, dz, t_min, t_max):
     """Whether the ray hits any face with ``t_min <= t <= t_max`` (bool)."""
-    w = data.child.shape[1]
-    st_node = np.empty(data.n_stack, np.int32)
-    st_cnt = np.empty(data.n_stack, np.int32)
+    st_node, st_cnt, _, hit_d, hit_c, hit_n, e0, e1 = ray_scratch(data.n_stack, data.child.shape[1])
     h, _, _ = any_one(data.bounds, data.child, data.count, data.tri,
                       np.float32(ox), np.float32(oy), np.float32(oz),
                       np.float32(dx), np.float32(dy), np.float32(dz),
-                      np.float32(t_min), np.float32(t_max), st_node, st_cnt,
-                      np.empty(w, np.float32), np.empty(w, np.int32), np.empty(w, np.int32),
-                      np.empty(w, np.float32), np.empty(w, np.float32))
+                      np.float32(t_min), np.float32(t_max), st_node, st_cnt, hit_d, hit_c, hit_n, e0, e1)
     return h
 
 

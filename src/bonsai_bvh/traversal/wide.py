@@ -234,20 +234,24 @@ def store_any(i, h, vis, tst, out_hit, out_stats):
         out_stats[i, 1] = tst
 
 
+@inline
+def ray_scratch(n_stack, width):
+    """The scratch of ``closest_one`` / ``any_one`` (``any_one`` leaves ``st_t`` unused): the
+    traversal stack of ``n_stack`` entries (node, count, entry distance), then per child of a
+    ``width``-wide node its entry distance, child and count (the hit children) and the slab
+    test's two distances ``e0, e1``."""
+    return (np.empty(n_stack, np.int32), np.empty(n_stack, np.int32), np.empty(n_stack, np.float32),
+            np.empty(width, np.float32), np.empty(width, np.int32), np.empty(width, np.int32),
+            np.empty(width, np.float32), np.empty(width, np.float32))
+
+
 @batch_kernel
 def closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max, n_stack, block, counter,
                    out_t, out_face, out_u, out_v, out_stats):
     """One worker of ``closest_batch``: blocks of rays taken from ``counter`` until none is left,
     with its own stack and scratch."""
     n = org.shape[0]
-    st_node = np.empty(n_stack, np.int32)
-    st_cnt = np.empty(n_stack, np.int32)
-    st_t = np.empty(n_stack, np.float32)
-    hit_d = np.empty(child.shape[1], np.float32)
-    hit_c = np.empty(child.shape[1], np.int32)
-    hit_n = np.empty(child.shape[1], np.int32)
-    e0 = np.empty(child.shape[1], np.float32)
-    e1 = np.empty(child.shape[1], np.float32)
+    st_node, st_cnt, st_t, hit_d, hit_c, hit_n, e0, e1 = ray_scratch(n_stack, child.shape[1])
     while True:
         lo, hi = next_block(counter, n, block)
         if lo >= hi:
@@ -264,13 +268,7 @@ def closest_worker(bounds, child, count, tri, ref_face, org, dirs, t_min, t_max,
 def any_worker(bounds, child, count, tri, org, dirs, t_min, t_max, n_stack, block, counter, out_hit, out_stats):
     """One worker of ``any_batch`` (see ``closest_worker``)."""
     n = org.shape[0]
-    st_node = np.empty(n_stack, np.int32)
-    st_cnt = np.empty(n_stack, np.int32)
-    hit_d = np.empty(child.shape[1], np.float32)
-    hit_c = np.empty(child.shape[1], np.int32)
-    hit_n = np.empty(child.shape[1], np.int32)
-    e0 = np.empty(child.shape[1], np.float32)
-    e1 = np.empty(child.shape[1], np.float32)
+    st_node, st_cnt, _, hit_d, hit_c, hit_n, e0, e1 = ray_scratch(n_stack, child.shape[1])
     while True:
         lo, hi = next_block(counter, n, block)
         if lo >= hi:
