@@ -13,10 +13,15 @@ Steps of one node (``binned_node`` and ``split_node``):
 5. in-place partition of the references themselves by bin (the rows of ``lower, upper, face`` move,
    so later passes read memory in order), child boxes from the bin sweep.
 
-Small nodes use fewer bins, ``min(n_bins, max(4, n // 2))``: clearing and sweeping 3 x 32 bins is
-the fixed cost that dominates near the leaves (DESIGN.md section 6). (Embree's ``min(32, 4 +
-0.05 n)`` was measured too: Crytek Sponza's SAH 75.90 -> 75.72, Conference 36.79 -> 36.95, Living
-Room 38.99 -> 39.11, build times within noise; not taken.)
+Small nodes use fewer bins, Embree's ``min(n_bins, 4 + n // 20)``: clearing and sweeping 3 x 32
+bins is the fixed cost that dominates near the leaves (DESIGN.md section 6), and nodes below about
+30 references are most of a tree's nodes. Measured on the 14 scenes with 4 views each at the
+tracer's width (8-wide, 4-triangle leaf blocks; ``benchmarks/bench_bonsais.py``) against the
+earlier ``min(n_bins, max(4, n // 2))``: work per primary / AO / diffuse ray 0.971 / 0.974 /
+0.990 for binned (Sponza Dabrovic 0.68 / 0.72 / 0.84, every other scene within 0.95-1.02),
+1.000 / 1.000 / 1.002 for bonsai's mini trees, 1.008 / 1.002 / 1.006 for bonsais', 0.999 / 1.003
+/ 1.003 for the SBVH's object bins; SAH +0.2 to +0.3 %. (With single-triangle leaves and 4-wide
+nodes it had been measured without a gain in build time, and not taken.)
 
 The build runs on 32-byte reference rows with the vector kernels of ``kernels/bins.py`` (one
 vector computation of the three bin indices and three vector maxima into the bins per reference,
@@ -61,8 +66,8 @@ def new_scratch(n_bins):
 
 @inline
 def bins_for(n, n_bins):
-    """Bins used for a node of ``n`` references."""
-    return min(n_bins, max(4, n // 2))
+    """Bins used for a node of ``n`` references: Embree's ``min(n_bins, 4 + n // 20)``."""
+    return min(n_bins, 4 + n // 20)
 
 
 @inline
