@@ -40,9 +40,12 @@ def test_underflowing_areas_do_not_chain():
     sbvh 24 for 100). Equal costs now go to the most balanced boundary, in the scalar and the
     vector bin sweeps alike."""
     rng = np.random.default_rng(0)
-    v = (rng.random((300, 3)) * 1e-30).astype(np.float32)
-    f = rng.integers(0, 300, (100, 3)).astype(np.int32)
-    for method in bonsai_bvh.methods():
-        bvh = bonsai_bvh.build(v, f, method=method)
-        assert bvh.depth <= 2 * np.log2(bvh.n_references) + 2, (method, bvh.depth)
-        assert bvh.check() == []
+    # 100 faces as the fuzzer found them, and 3000: with Embree's 4 + n / 20 bins on small nodes
+    # the first boundary peels a fifth to a tenth off per level, which 100 faces do not show
+    for n_faces in (100, 3000):
+        v = (rng.random((3 * n_faces, 3)) * 1e-30).astype(np.float32)
+        f = rng.integers(0, 3 * n_faces, (n_faces, 3)).astype(np.int32)
+        for method in bonsai_bvh.methods():
+            bvh = bonsai_bvh.build(v, f, method=method)
+            assert bvh.depth <= 2 * np.log2(bvh.n_references) + 2, (method, n_faces, bvh.depth)
+            assert bvh.check() == []
