@@ -14,12 +14,14 @@ from bonsai_bvh.kernels.aabb import face_references
 
 
 def refs_of(kind):
-    v, f = {"soup": lambda: triangle_soup(700, seed=2), "grid": lambda: grid_mesh(14, 14, z_amp=0.0)}[kind]()
+    v, f = {"soup": lambda: triangle_soup(700, seed=2), "grid": lambda: grid_mesh(14, 14, z_amp=0.0),
+            # areas underflow float32 to 0: every boundary costs 0, and the tie rule decides
+            "tiny": lambda: (lambda v, f: (v * np.float32(1e-30), f))(*triangle_soup(700, seed=2))}[kind]()
     lower, upper, face = face_references(v.astype(np.float32), f.astype(np.int32))
     return lower, upper, face
 
 
-@pytest.mark.parametrize("kind", ["soup", "grid"])
+@pytest.mark.parametrize("kind", ["soup", "grid", "tiny"])
 @pytest.mark.parametrize("nb", [4, 13, 32])
 def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     lower, upper, face = refs_of(kind)
@@ -64,6 +66,12 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     assert got == want
     axis, split_bin, _ = want
     assert axis >= 0, "every case bins hundreds of spread references: a split exists"
+    if kind == "tiny":  # all costs 0: the most balanced boundary of any axis wins
+        n_node = e - b
+        counts = sc[1][:, :nb]
+        offs = [abs(2 * int(counts[a, :j].sum()) - n_node) for a in range(3) if sc[5][a] != 0
+                for j in range(1, nb) if 0 < counts[a, :j].sum() < n_node]
+        assert want[2] == 0.0 and abs(2 * int(counts[axis, :split_bin].sum()) - n_node) == min(offs)
     np.testing.assert_array_equal(-vs[3][:, :3], sc[3][:, :3])
     np.testing.assert_array_equal(vs[3][:, 4:7], sc[3][:, 3:6])
     lo2, hi2, f2 = lower.copy(), upper.copy(), face.copy()
