@@ -15,7 +15,9 @@ besides the midpoint on the first ``plane_levels`` levels. With 4-wide nodes and
 leaves (issue 13) 16 planes on 3 levels lowered the work per ray; with today's 8-wide nodes and
 4-triangle leaf blocks they raise it, so the default is the paper's midpoint only (see
 ``split_partition.py``). Work per primary / AO / diffuse ray against the full sweep's, 8-wide:
-0.849 / 0.839 / 0.844 (SBVH 0.877 / 0.879 / 0.845), the worst scene 1.11 / 1.23 / 1.04.
+0.849 / 0.839 / 0.844 (SBVH 0.877 / 0.879 / 0.845), the worst scene 1.11 / 1.23 / 1.04, with
+the sweep's mini trees; the binned mini trees (the default since) and Embree's bin count on small
+nodes change that by -0.9 to +0.8 % (``bonsai.py``, ``binned.py``).
 """
 
 from __future__ import annotations

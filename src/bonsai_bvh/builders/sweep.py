@@ -6,7 +6,8 @@ the references are sorted once per axis (radix sort of the centroids), and when 
 two other axes' orders are split by a flag-driven *stable* partition, so they stay sorted and are
 never sorted again. The whole build is O(n log n).
 
-The same serial worker, :func:`sweep_subtree`, builds the mini trees of Bonsai and BonsaiS.
+The same serial worker, :func:`sweep_subtree`, builds the mini trees of Bonsai and BonsaiS with
+``mini_trees="sweep"`` (their default is binned SAH, ``builders/bonsai.py``).
 
 Steps of one node (``sweep_node`` and ``sweep_subtree``):
 
