@@ -162,9 +162,10 @@ class BonsaiOptions(BuildOptions):
                                       None, low_open=True)
     pruning_repeat: bool = option(False, "the authors' last variant: multiply the threshold by 0.4 until there "
                                   "are 10 times as many top-tree leaves as mini trees", "bool")
-    top_treelets: int = option(2, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
-                               "the top tree (0: the sweep's top tree as it is; 2 measured: bonsai's SAH -4 %, work "
-                               "per ray -3 to -4 % on the 14 scenes)", "int", 0, 16)
+    top_treelets: int = option(4, "passes of treelet restructuring (Karras & Aila 2013, 7 leaves, exact) over "
+                               "the top tree (0: the sweep's top tree as it is; measured on the 14 scenes, 8-wide: 2 "
+                               "passes do 3-4 % less work per ray than 0, 4 another 1 % less, the build as fast)",
+                               "int", 0, 16)
     mini_trees: str = option("binned", "how each group's mini tree is built: 'binned' (binned SAH over 32-byte "
                              "rows, the binned builder's vector kernels; measured on the 14 scenes, 8-wide: work "
                              "per ray 0.99-1.00 of the sweep's, build 0.81-0.85) or 'sweep' (the paper's improved "

@@ -27,12 +27,16 @@ C. **Pruning.** A mini-tree node whose box area exceeds ``pruning_threshold`` ti
    leaves. ``pruning_repeat`` adds the authors' last variant: multiply the threshold by 0.4 until
    there are ten times as many top-tree leaves as mini trees.
 D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf, then ``top_treelets``
-   passes (default 2) of exact treelet restructuring (``treelet.py``, Karras & Aila 2013); each
+   passes (default 4) of exact treelet restructuring (``treelet.py``, Karras & Aila 2013); each
    top-tree leaf becomes a copy of its promoted node, linked to that node's children in the
    mini-tree pool (``layouts.binary.compact(head=...)``). The treelets, measured on the 14 scenes
    with 4 views each (``benchmarks/bench_bonsais.py``): Bonsai's SAH 0.952 -> 0.913 of the full
    sweep's, work per primary / AO / diffuse ray 1.012 / 0.998 / 0.986 -> 0.977 / 0.961 / 0.961
-   (Crytek Sponza 71.96 -> 66.95, Conference 34.60 -> 31.76); BonsaiS's SAH -3 %.
+   (Crytek Sponza 71.96 -> 66.95, Conference 34.60 -> 31.76); BonsaiS's SAH -3 %. That was 2
+   passes at 4-wide; measured again at 8-wide with binned mini trees, 4 passes against 2: work per
+   ray 0.990 / 0.988 / 0.990 (Crytek Sponza 0.94 / 0.95 / 0.95, Country Kitchen 0.96 / 0.92 /
+   0.95, no scene above 1.002), BonsaiS 0.999, build time within noise (1.00 / 1.02); 0 passes do
+   3.4-4.2 % more work than 2.
 
 ``T`` ("auto"): see :func:`auto_mini_tree_size` (the power of two nearest N/256 in [512, 8192]).
 """

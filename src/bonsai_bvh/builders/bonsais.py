@@ -9,7 +9,7 @@ faces; a face may appear in several leaves.
 
 Beyond the paper (issue 13, defaults chosen by the work per ray over 4 views of each of the 14
 scenes, ``benchmarks/bench_bonsais.py``): the partition takes the cheapest of keeping all, splitting
-all and deciding per straddler (``split_mode="mixed"``), and the top tree gets two passes of
+all and deciding per straddler (``split_mode="mixed"``), and the top tree gets four passes of
 treelet restructuring. ``partition_planes=k`` adds ``k`` binned object and spatial candidate planes
 besides the midpoint on the first ``plane_levels`` levels. With 4-wide nodes and single-triangle
 leaves (issue 13) 16 planes on 3 levels lowered the work per ray; with today's 8-wide nodes and
