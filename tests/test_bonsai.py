@@ -133,11 +133,13 @@ def test_bonsai_quality_close_to_sweep():
 @pytest.mark.parametrize("method", ["bonsai", "bonsais"])
 def test_top_treelets_never_raise_the_sah_and_keep_the_hits(method):
     v, f = mixed_mesh(seed=3)
-    plain = bonsai_bvh.build(v, f, method=method, mini_tree_size=64)
+    plain = bonsai_bvh.build(v, f, method=method, mini_tree_size=64, top_treelets=0)
     opt = bonsai_bvh.build(v, f, method=method, mini_tree_size=64, top_treelets=2)
+    more = bonsai_bvh.build(v, f, method=method, mini_tree_size=64)  # the default, 4 passes
+    assert more.options["top_treelets"] == 4 and plain.build_stats["top_treelets_replaced"] == 0
     assert opt.build_stats["top_treelets_replaced"] > 0
-    assert opt.check() == []
-    assert opt.sah() <= plain.sah() * (1 + 1e-9)
+    assert opt.check() == [] and more.check() == []
+    assert more.sah() <= opt.sah() * (1 + 1e-9) and opt.sah() <= plain.sah() * (1 + 1e-9)
     assert opt.n_references == plain.n_references and opt.nodes.count.shape == plain.nodes.count.shape
     o, d = rays_at(v, 200, seed=5)
     rt, rf, _, _ = brute_force_closest(v, f, o, d)
