@@ -14,9 +14,9 @@ from bonsai_bvh.kernels.aabb import face_references
 
 
 def refs_of(kind):
-    v, f = {"soup": lambda: triangle_soup(700, seed=2), "grid": lambda: grid_mesh(14, 14, z_amp=0.0),
-            # areas underflow float32 to 0: every boundary costs 0, and the tie rule decides
-            "tiny": lambda: (lambda v, f: (v * np.float32(1e-30), f))(*triangle_soup(700, seed=2))}[kind]()
+    v, f = grid_mesh(14, 14, z_amp=0.0) if kind == "grid" else triangle_soup(700, seed=2)
+    if kind == "tiny":  # areas underflow float32 to 0: every boundary costs 0, and the tie rule decides
+        v = v * np.float32(1e-30)
     lower, upper, face = face_references(v.astype(np.float32), f.astype(np.int32))
     return lower, upper, face
 
