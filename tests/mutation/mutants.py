@@ -16,6 +16,7 @@ SCALAR = ["tests/test_vector_tracer.py", "tests/test_builders.py", "tests/test_q
 what width 2 traces."""
 BUILD = ["tests/test_quality_pins.py", "tests/test_builders.py", "tests/test_adversarial.py"]
 CHECK = ["tests/test_check.py", "tests/test_builders.py"]
+SPLIT_PASS = ["tests/test_split_pass.py", "tests/test_bonsais.py", "tests/test_quality_pins.py"]
 
 
 @dataclass(frozen=True)
@@ -233,7 +234,27 @@ MUTANTS = [
     Mutant("split partition's left box from the upper corners", "builders/split_partition.py",
            (("            acc_l = vmax(acc_l, ref_row(coords4(lower, r), coords4(upper, r)))\n",
              "            acc_l = vmax(acc_l, ref_row(coords4(upper, r), coords4(upper, r)))\n"),),
-           tests=["tests/test_quality_pins.py", "tests/test_bonsais.py"], why="BonsaiS's split costs misjudged (the pins)"),
+           tests=["tests/test_split_pass.py", "tests/test_quality_pins.py", "tests/test_bonsais.py"],
+           why="the two-pass reference's split costs misjudged: it no longer agrees with the one-pass levels"),
+    Mutant("one-pass scan reads the lower corner from the upper", "builders/split_pass.py",
+           (("                lo4 = coords4(lower, j)\n", "                lo4 = coords4(upper, j)\n"),),
+           tests=SPLIT_PASS, why="the disjoint rows' boxes found by the right-hand scan lose their lower corners"),
+    Mutant("one-pass partition puts the first right row left", "builders/split_pass.py",
+           (("        if not stop_j:  # j == i: row i is the first of the right side\n            break\n",
+             "        if not stop_j:  # j == i: row i is the first of the right side\n            i += 1\n            break\n"),),
+           tests=SPLIT_PASS, why="a row on the right side of the plane joins the left child"),
+    Mutant("one-pass straddler side off by one", "builders/split_pass.py",
+           (("        if r < mid:\n            grow_box(ol,", "        if r <= mid:\n            grow_box(ol,"),),
+           tests=SPLIT_PASS, why="a straddler on the right counted in OL: other costs"),
+    Mutant("one-pass finish drops the left-only piece", "builders/split_pass.py",
+           (("            if lok or rok:\n                if lok:\n", "            if lok or rok:\n                if lok and rok:\n"),),
+           tests=SPLIT_PASS, why="a straddler shrunk to its part below the plane is lost"),
+    Mutant("one-pass marks read from seven bytes of eight", "builders/split_pass.py",
+           (("HIGH_BITS = np.uint64(0xFEFEFEFEFEFEFEFE)", "HIGH_BITS = np.uint64(0xFEFEFEFEFEFEFE00)"),),
+           tests=SPLIT_PASS, why="the straddlers in every eighth row are not found"),
+    Mutant("one-pass KEEP puts straddler centroids on the wrong side", "builders/split_pass.py",
+           (("children_cb[0] if r < mid else children_cb[1]", "children_cb[1] if r < mid else children_cb[0]"),),
+           tests=SPLIT_PASS, why="the children's centroid bounds, and so their planes, are wrong"),
     Mutant("clip rounds inwards", "kernels/clip.py",
            (("    return f + (abs(f) * ROUND_REL + mag * ROUND_MAG + ROUND_ABS)", "    return f - (abs(f) * ROUND_REL + mag * ROUND_MAG + ROUND_ABS)"),),
            tests=["tests/test_sbvh.py", "tests/test_bonsais.py", "tests/test_presplit.py", "tests/test_builders.py"],

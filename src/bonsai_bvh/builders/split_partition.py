@@ -776,7 +776,7 @@ class _Ledger:
 
 def _segment(rows: int, ledger: _Ledger):
     ledger.alloc(rows * ROW_BYTES)
-    flags = aligned_empty(rows, np.uint8)
+    flags = aligned_empty(-(-rows // 8) * 8, np.uint8)  # padded: split_pass reads it by words
     flags.fill(0)
     return [aligned_empty((rows, 3), np.float32), aligned_empty((rows, 3), np.float32), aligned_empty(rows, np.int32),
             flags]
@@ -784,10 +784,17 @@ def _segment(rows: int, ledger: _Ledger):
 
 def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
                     huge: float = np.inf, shrink: bool = False, aside: bool = False, n_planes: int = 0,
-                    plane_levels: int = 1 << 30) -> Partition:
+                    plane_levels: int = 1 << 30, one_pass: bool = True) -> Partition:
     """Run the SAH guided split partition over ``refs`` until groups hold at most ``t_max``
     references (see the module docstring); ``mode``, ``huge`` and ``shrink`` as in
-    :func:`decide_group` (``mode`` a key of ``MODES``, or True / False for per_reference / all)."""
+    :func:`decide_group` (``mode`` a key of ``MODES``, or True / False for per_reference / all).
+
+    ``one_pass``: the levels with the midpoint plane alone and no huge rows set aside are
+    partitioned first and decided on their straddlers (``split_pass.py``: one pass over the rows
+    per level instead of four); False decides and then applies (:func:`decide_level`,
+    :func:`apply_level`), the reference the tests compare with. Both give groups of the same
+    references; the rows within a group come in another order."""
+    from .split_pass import N_PASS, finish_level, pass_level
     if isinstance(mode, bool):
         mode = "per_reference" if mode else "all"
     mode_i = MODES[mode]
@@ -810,14 +817,23 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     grown_rows = 0
     while level.shape[0]:
         levels += 1
-        dec = np.empty((level.shape[0], N_DEC), np.float64)
+        planes = int(n_planes) if levels <= plane_levels else 0
+        fused = one_pass and planes == 0 and not aside
+        dec = np.zeros((level.shape[0], N_PASS), np.float64)
+        side = np.empty((level.shape[0], 4, 6), np.float32) if fused else None
         for s in np.unique(level[:, 0]):
             idx = np.flatnonzero(level[:, 0] == s)
             lo, hi, fc, fl = segs[s]
-            sub = np.empty((idx.size, N_DEC), np.float64)
+            sub = np.empty((idx.size, N_PASS if fused else N_DEC), np.float64)
             args = (lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
-                    np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink), bool(aside))
-            planes = int(n_planes) if levels <= plane_levels else 0
+                    np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink))
+            if fused:
+                sub_side = np.empty((idx.size, 4, 6), np.float32)
+                pass_level(*args, fl, sub, sub_side)
+                side[idx] = sub_side
+                dec[idx] = sub
+                continue
+            args = args + (bool(aside),)
             if planes > 0:
                 cand_flags = np.zeros((3, fl.shape[0]), np.uint8)
                 ledger.alloc(cand_flags.nbytes)
@@ -826,7 +842,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                 del cand_flags
             else:
                 decide_level(*args, 0, fl, sub)
-            dec[idx] = sub
+            dec[idx, :N_DEC] = sub
         action = dec[:, D_ACTION].astype(np.int64)
         extra = dec[:, D_EXTRA].astype(np.int64)
         # the hard cap: splits in group order while the total stays within it, the rest keep
@@ -867,8 +883,13 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             lo, hi, fc, fl = segs[s]
             sub_c = np.zeros((2 * idx.size, 3), np.int64)
             sub_cb = np.empty((2 * idx.size, 6), np.float32)
-            apply_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]), dec[idx],
-                        out_b[idx], out_cap[idx], fl, d_lower, d_upper, d_face, sub_c, sub_cb)
+            if fused:
+                finish_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]), dec[idx],
+                             out_b[idx], out_cap[idx], fl, side[idx], d_lower, d_upper, d_face, sub_c, sub_cb)
+            else:
+                apply_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
+                            np.ascontiguousarray(dec[idx, :N_DEC]), out_b[idx], out_cap[idx], fl, d_lower, d_upper,
+                            d_face, sub_c, sub_cb)
             rows = np.stack([2 * idx, 2 * idx + 1], 1).ravel()
             children[rows] = sub_c
             children_cb[rows] = sub_cb

@@ -1,0 +1,585 @@
+"""One pass over the rows per level of the SAH guided split partition (Ganestam & Doggett, "SAH
+guided spatial split partitioning for fast BVH construction", Eurographics 2016).
+
+``split_partition.py`` decides a group (steps 2-4 of its docstring: a pass over every row to
+form DL, DR, OL, OR and the split sets) and then carries the decision out (a second pass, the
+Hoare partition, and two more for the children's centroid bounds). Both outcomes, keeping every
+straddler whole and splitting some, put each row that does not straddle the plane on its
+centroid's side, and the straddlers are few (about 0.5 % of the rows of Crytek Sponza's root).
+So this module partitions first and decides afterwards, on the straddlers alone:
+
+1. **Pass** (:func:`pass_group`): Bonsai's midpoint plane of the group; one Hoare partition of
+   the rows by centroid side, every row read once. The rows that lie wholly on one side grow the
+   boxes of DL and DR and the centroid bounds of their side (vector registers); the straddlers
+   are marked in the rows' flag bytes (``STRADDLER``), which move with their rows.
+2. **Decision** (:func:`decide_straddlers`): the marked rows are gathered by a scan of the flag
+   bytes, and the costs of keeping all, splitting all and deciding per straddler are computed
+   from DL, DR and the straddlers exactly as ``split_partition.evaluate_plane`` does (the same
+   formulas on the same boxes, so the same decisions). A straddler chosen for splitting is marked
+   ``STRADDLER_SPLIT``.
+3. **Finish** (:func:`finish_group`, after the driver has applied the reference cap and planned
+   the growth): KEEP needs no move at all (the pass made the plain partition). SPLIT closes the
+   straddlers' holes on each side with rows from the inner end of that side (a few moves), which
+   leaves a gap of the straddlers' size between DL and DR; the left parts fill it from the left,
+   the right parts from the right and then behind DR (or the right set goes to the level's new
+   segment, as in ``apply_group_out``). Then the free space is shared between the children as
+   before.
+
+The final groups hold the same references as ``split_partition``'s decide and apply path
+(``split_partition(..., one_pass=False)``, kept as the reference for the tests), in another row
+order. Only the default kind of level takes this path: the midpoint plane alone, huge rows not set
+aside (``huge_mode="aside"`` and the candidate planes of ``partition_planes`` use the two-pass
+path).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from ..kernels.aabb import half_area
+from ..kernels.bins import coords4, ref_row
+from ..kernels.clip import split_reference
+from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.rows import box_area, clear_bounds, grow_box, midpoint_plane, move_rows_up, union_area
+from ..kernels.simd import splat8f, vadd, vget, vmax
+from ..kernels.tasks import new_counter, next_task, workers
+from .split_partition import (D_ACTION, D_AXIS, D_EXTRA, D_HUGE, D_KEEP, D_PLANE, D_RIGHT, D_SHRUNK, D_SPLIT,
+                              FINAL, INF32, KEEP, MODE_ALL, MODE_MIXED, MODE_PER_REFERENCE, N_DEC, SPLIT)
+
+D_MID = N_DEC
+"""Column of a level's decisions (beyond ``split_partition``'s ``N_DEC``): where the pass put the
+first row of the right side (the rows ``[b, mid)`` have their centroid left of the plane)."""
+N_PASS = N_DEC + 1
+
+STRADDLER, STRADDLER_SPLIT = 2, 3
+"""Flag bytes of a straddler between the pass and the finish: kept whole, split. Every other row's
+flag is below ``STRADDLER`` (the two-pass path leaves 0 or 1 behind), and the finish clears the
+marks, so outside a level no row is marked."""
+
+
+@kernel
+def _row_to(lower, upper, face, r, d_lower, d_upper, d_face, q):
+    for k in range(3):
+        d_lower[q, k] = lower[r, k]
+        d_upper[q, k] = upper[r, k]
+    d_face[q] = face[r]
+
+
+@kernel
+def _swap(lower, upper, face, flags, i, j):
+    for c in range(3):
+        t = lower[i, c]
+        lower[i, c] = lower[j, c]
+        lower[j, c] = t
+        t = upper[i, c]
+        upper[i, c] = upper[j, c]
+        upper[j, c] = t
+    f = face[i]
+    face[i] = face[j]
+    face[j] = f
+    g = flags[i]
+    flags[i] = flags[j]
+    flags[j] = g
+
+
+@kernel
+def _box_from_acc(acc, box):
+    for c in range(3):
+        box[c] = -vget(acc, c)
+        box[3 + c] = vget(acc, 4 + c)
+
+
+HIGH_BITS = np.uint64(0xFEFEFEFEFEFEFEFE)
+"""Every bit of eight flag bytes but their lowest: a word of flags with one of these bits set holds
+a mark (``STRADDLER`` or ``STRADDLER_SPLIT``)."""
+
+
+@kernel
+def marked_rows(flags, b, e):
+    """Positions of the rows of ``[b, e)`` marked ``STRADDLER`` or ``STRADDLER_SPLIT``, ascending
+    (int64 array). ``flags`` must hold a multiple of 8 bytes (the segments are padded so): it is
+    read eight flags at a time, and only the words with a mark are looked at byte by byte (a
+    byte scan of Crytek Sponza's root took 0.3 ms, about as long as deciding its 1249
+    straddlers)."""
+    words = flags.view(np.uint64)
+    out = np.empty(64, np.int64)
+    k = 0
+    for w in range(b >> 3, (e + 7) >> 3):
+        if words[w] & HIGH_BITS == 0:
+            continue
+        for r in range(max(w << 3, b), min((w << 3) + 8, e)):
+            if flags[r] >= STRADDLER:
+                if k == out.shape[0]:
+                    grown = np.empty(2 * k, np.int64)
+                    grown[:k] = out
+                    out = grown
+                out[k] = r
+                k += 1
+    return out[:k]
+
+
+@kernel
+def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
+    """Step 1 for group ``[b, b + n)``: returns ``(axis, plane2, mid, n_dl, n_dr)`` after the Hoare
+    partition by centroid side of the midpoint plane (``axis`` -1, rows untouched, when the group
+    holds at most ``t_max`` references or all its centroids coincide); ``mid`` is the first row of
+    the right side. ``side_cb`` (float32 ``(4, 6)``) gets the boxes of DL and DR, then the
+    doubled-centroid bounds of the left and the right rows that do not straddle."""
+    if n <= t_max:
+        return -1, np.float32(0), b, 0, 0
+    axis, plane2 = midpoint_plane(cb)
+    if axis < 0:
+        return -1, np.float32(0), b, 0, 0
+    p = plane2 * np.float32(0.5)
+    box_l = splat8f(-INF32)
+    box_r = splat8f(-INF32)
+    cen_l = splat8f(-INF32)
+    cen_r = splat8f(-INF32)
+    n_dl = n_dr = 0
+    i = b
+    j = b + n - 1
+    # Hoare partition, every row classified exactly once where it lies: the classification adds it
+    # to its side (a straddler is only marked), so a swap afterwards changes nothing of it
+    while True:
+        stop_i = False
+        while i <= j:
+            la = lower[i, axis]
+            ua = upper[i, axis]
+            left = la + ua < plane2
+            if la < p < ua:
+                flags[i] = STRADDLER
+            else:
+                lo4 = coords4(lower, i)
+                hi4 = coords4(upper, i)
+                c4 = vadd(lo4, hi4)
+                if left:
+                    box_l = vmax(box_l, ref_row(lo4, hi4))
+                    cen_l = vmax(cen_l, ref_row(c4, c4))
+                    n_dl += 1
+                else:
+                    box_r = vmax(box_r, ref_row(lo4, hi4))
+                    cen_r = vmax(cen_r, ref_row(c4, c4))
+                    n_dr += 1
+            if not left:
+                stop_i = True
+                break
+            i += 1
+        if not stop_i:
+            break
+        stop_j = False
+        while j > i:
+            la = lower[j, axis]
+            ua = upper[j, axis]
+            left = la + ua < plane2
+            if la < p < ua:
+                flags[j] = STRADDLER
+            else:
+                lo4 = coords4(lower, j)
+                hi4 = coords4(upper, j)
+                c4 = vadd(lo4, hi4)
+                if left:
+                    box_l = vmax(box_l, ref_row(lo4, hi4))
+                    cen_l = vmax(cen_l, ref_row(c4, c4))
+                    n_dl += 1
+                else:
+                    box_r = vmax(box_r, ref_row(lo4, hi4))
+                    cen_r = vmax(cen_r, ref_row(c4, c4))
+                    n_dr += 1
+            if left:
+                stop_j = True
+                break
+            j -= 1
+        if not stop_j:  # j == i: row i is the first of the right side
+            break
+        _swap(lower, upper, face, flags, i, j)
+        i += 1
+        j -= 1
+    _box_from_acc(box_l, side_cb[0])
+    _box_from_acc(box_r, side_cb[1])
+    _box_from_acc(cen_l, side_cb[2])
+    _box_from_acc(cen_r, side_cb[3])
+    return axis, plane2, i, n_dl, n_dr
+
+
+@kernel
+def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, st, mode, huge, shrink,
+                      flags, side_cb, out):
+    """Steps 2-4 for a group after :func:`pass_group`, on its straddlers ``st`` (positions,
+    ascending; those below ``mid`` have their centroid on the left): the decision row ``out`` (the
+    ``D_*`` columns of ``split_partition``), and ``flags[r] = STRADDLER_SPLIT`` for each straddler
+    a SPLIT splits (or shrinks to its one piece). The same costs as
+    ``split_partition.evaluate_plane`` without huge rows set aside."""
+    p = plane2 * np.float32(0.5)
+    boxes = np.empty((8, 6), np.float32)
+    ol, orr, sl, sr, ml, mr, whole, gb = (boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6],
+                                          boxes[7])
+    for k in range(8):
+        clear_bounds(boxes[k])
+    dl = side_cb[0]
+    dr = side_cb[1]
+    n_s = st.shape[0]
+    n_ol = 0
+    for t in range(n_s):  # the plain partition keeps each straddler whole on its centroid's side
+        r = st[t]
+        if r < mid:
+            grow_box(ol, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            n_ol += 1
+        else:
+            grow_box(orr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+    n_or = n_s - n_ol
+    huge_area = np.inf
+    if huge < np.inf:  # the box of every row of the group
+        for k in range(6):
+            gb[k] = dl[k]
+        for bx in (dr, ol, orr):
+            grow_box(gb, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5])
+        huge_area = huge * box_area(gb)
+    # each straddler clipped once: its two parts serve both costs below
+    parts = np.empty((n_s, 2, 6), np.float32)
+    l_ok = np.zeros(n_s, np.bool_)
+    r_ok = np.zeros(n_s, np.bool_)
+    is_huge = np.zeros(n_s, np.bool_)
+    for t in range(n_s):
+        r = st[t]
+        if huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
+                                            upper[r, 2]) > huge_area:
+            is_huge[t] = True
+        else:
+            l_ok[t], r_ok[t] = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], parts[t])
+    n_sl = n_sr = n_two = n_huge = 0
+    for t in range(n_s):
+        r = st[t]
+        left_side = r < mid
+        if is_huge[t]:
+            n_huge += 1  # never split: whole on its side in the split sets too
+            if left_side:
+                grow_box(sl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                n_sl += 1
+            else:
+                grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                n_sr += 1
+            continue
+        if mode == MODE_PER_REFERENCE:
+            continue  # the split sets are needed for the all-or-none cost only
+        flags[r] = STRADDLER_SPLIT
+        lok = l_ok[t]
+        rok = r_ok[t]
+        pieces = parts[t]
+        if lok:
+            grow_box(sl, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
+            n_sl += 1
+        if rok:
+            grow_box(sr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
+            n_sr += 1
+        if lok and rok:
+            n_two += 1
+        if not lok and not rok:  # no part found: the row stays as it is and goes right
+            grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            n_sr += 1
+    for k in range(N_PASS):
+        out[k] = 0.0
+    out[D_ACTION] = FINAL
+    out[D_MID] = mid
+    n_l_keep = n_dl + n_ol
+    if n_l_keep == 0 or n_l_keep == n:
+        for t in range(n_s):  # the midpoint fell on the lower bound (adjacent floats): no marks left
+            flags[st[t]] = 0
+        return
+    out[D_AXIS] = axis
+    out[D_PLANE] = plane2
+    out[D_HUGE] = n_huge
+    cost_keep = union_area(dl, ol) * n_l_keep + union_area(dr, orr) * (n_dr + n_or)
+    cost_all = np.inf
+    if mode != MODE_PER_REFERENCE and n_dl + n_sl > 0 and n_dr + n_sr > 0:
+        cost_all = union_area(dl, sl) * (n_dl + n_sl) + union_area(dr, sr) * (n_dr + n_sr)
+    cost_per = np.inf
+    extra = 0
+    n_shrunk = 0
+    per_flag = np.zeros(n_s, np.uint8)
+    if mode != MODE_ALL:
+        # each straddler on its own: splitting grows the disjoint boxes by its two parts, keeping
+        # grows one of them by its whole box; split when that is cheaper (SAH increase of the sides)
+        for k in range(6):
+            ml[k] = dl[k]
+            mr[k] = dr[k]
+        a_dl = box_area(dl)
+        a_dr = box_area(dr)
+        m_l = n_dl
+        m_r = n_dr
+        for t in range(n_s):
+            r = st[t]
+            left_side = r < mid
+            f = 0
+            lok = l_ok[t]
+            rok = r_ok[t]
+            pieces = parts[t]
+            if not is_huge[t]:
+                if lok and rok:
+                    d_split = ((union_area(dl, pieces[0]) - a_dl) * n_dl + union_area(dl, pieces[0])
+                               + (union_area(dr, pieces[1]) - a_dr) * n_dr + union_area(dr, pieces[1]))
+                    for k in range(3):
+                        whole[k] = lower[r, k]
+                        whole[3 + k] = upper[r, k]
+                    if left_side:
+                        d_keep = (union_area(dl, whole) - a_dl) * n_dl + union_area(dl, whole)
+                    else:
+                        d_keep = (union_area(dr, whole) - a_dr) * n_dr + union_area(dr, whole)
+                    if d_split < d_keep:
+                        f = 1
+                elif shrink and (lok or rok):
+                    f = 1
+            per_flag[t] = f
+            if f == 1 and lok and rok:
+                grow_box(ml, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
+                grow_box(mr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
+                m_l += 1
+                m_r += 1
+                extra += 1
+            elif f == 1:  # one piece: the row shrinks to it, on its side
+                if lok:
+                    grow_box(ml, pieces[0, 0], pieces[0, 1], pieces[0, 2], pieces[0, 3], pieces[0, 4], pieces[0, 5])
+                    m_l += 1
+                else:
+                    grow_box(mr, pieces[1, 0], pieces[1, 1], pieces[1, 2], pieces[1, 3], pieces[1, 4], pieces[1, 5])
+                    m_r += 1
+                n_shrunk += 1
+            elif left_side:
+                grow_box(ml, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                m_l += 1
+            else:
+                grow_box(mr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                m_r += 1
+        if m_l > 0 and m_r > 0:
+            cost_per = box_area(ml) * m_l + box_area(mr) * m_r
+    out[D_KEEP] = cost_keep
+    if mode == MODE_PER_REFERENCE or (mode == MODE_MIXED and cost_per <= cost_all and cost_per < cost_keep):
+        for t in range(n_s):  # the per-reference choice: its flags
+            flags[st[t]] = STRADDLER_SPLIT if per_flag[t] == 1 else STRADDLER
+    if mode == MODE_ALL or (mode == MODE_MIXED and cost_all < cost_per):
+        if cost_all < cost_keep:
+            out[D_ACTION] = SPLIT
+            out[D_EXTRA] = n_two
+            out[D_RIGHT] = n_dr + n_sr
+            out[D_SPLIT] = cost_all
+            return
+    elif cost_per < cost_keep:
+        out[D_ACTION] = SPLIT
+        out[D_EXTRA] = extra
+        out[D_RIGHT] = m_r
+        out[D_SPLIT] = cost_per
+        out[D_SHRUNK] = n_shrunk
+        return
+    out[D_SPLIT] = min(cost_all, cost_per)
+    out[D_ACTION] = KEEP
+    out[D_RIGHT] = n_dr + n_or
+
+
+@parallel_kernel
+def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, flags, out,
+               side_cb):
+    """Steps 1-4 (:func:`pass_group`, :func:`decide_straddlers`) for every group ``(b, n, cap)`` of
+    a level in one segment: ``out`` gets one row of ``N_PASS`` decisions per group, ``side_cb`` one
+    ``(4, 6)`` block (the boxes of DL and DR, the centroid bounds of the two sides' disjoint
+    rows)."""
+    n_g = groups.shape[0]
+    counter = new_counter()
+    for _w in prange(workers(n_g)):
+        while True:
+            g = next_task(counter, n_g)
+            if g < 0:
+                break
+            b = groups[g, 0]
+            n = groups[g, 1]
+            axis, plane2, mid, n_dl, n_dr = pass_group(lower, upper, face, b, n, groups_cb[g], t_max, flags,
+                                                       side_cb[g])
+            if axis < 0:
+                for k in range(N_PASS):
+                    out[g, k] = 0.0
+                out[g, D_ACTION] = FINAL
+                continue
+            st = marked_rows(flags, b, b + n)
+            decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, st, mode, huge,
+                              shrink, flags, side_cb[g], out[g])
+
+
+@kernel
+def _centroid_into(cb, lo, hi):
+    for c in range(3):
+        x = lo[c] + hi[c]
+        cb[c] = min(cb[c], x)
+        cb[3 + c] = max(cb[3 + c], x)
+
+
+@kernel
+def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, plane2, mid, flags, side_cb, d_lower,
+                 d_upper, d_face, d, d_cap, children, children_cb):
+    """Step 3 (see the module docstring) for a group that :func:`pass_group` partitioned and the
+    driver decided ``action`` (KEEP or SPLIT) for: the two children as ``(b, n, cap)`` rows and
+    their centroid bounds. ``d >= 0``: the SPLIT does not fit in the slice ``[b, b + cap)``; the
+    left set keeps all of it and the right set goes to rows ``[d, d + d_cap)`` of ``d_*``."""
+    p = plane2 * np.float32(0.5)
+    st = marked_rows(flags, b, b + n)
+    n_s = st.shape[0]
+    e = b + n
+    for k in range(6):
+        children_cb[0, k] = side_cb[2, k]
+        children_cb[1, k] = side_cb[3, k]
+    if action == KEEP:
+        for t in range(n_s):
+            r = st[t]
+            flags[r] = 0
+            _centroid_into(children_cb[0] if r < mid else children_cb[1], lower[r], upper[r])
+        n_left = mid - b
+        n_right = n - n_left
+    else:
+        # the straddlers' rows, set aside
+        s_lower = np.empty((n_s, 3), np.float32)
+        s_upper = np.empty((n_s, 3), np.float32)
+        s_face = np.empty(n_s, np.int32)
+        s_split = np.empty(n_s, np.bool_)
+        n_ol = 0
+        for t in range(n_s):
+            r = st[t]
+            _row_to(lower, upper, face, r, s_lower, s_upper, s_face, t)
+            s_split[t] = flags[r] == STRADDLER_SPLIT
+            flags[r] = 0
+            if r < mid:
+                n_ol += 1
+        n_dl = mid - b - n_ol
+        n_dr = e - mid - (n_s - n_ol)
+        # close the holes: DL to [b, b + n_dl) with rows from the inner end of the left side, DR to
+        # [e - n_dr, e) with rows from the inner end of the right side
+        top = n_ol - 1
+        k = mid - 1
+        for t in range(n_ol):
+            h = st[t]
+            if h >= b + n_dl:
+                break
+            while top >= 0 and st[top] == k:
+                top -= 1
+                k -= 1
+            _row_to(lower, upper, face, k, lower, upper, face, h)
+            k -= 1
+        r0 = e - n_dr
+        bottom = n_ol
+        k = mid
+        for t in range(n_s - 1, n_ol - 1, -1):
+            h = st[t]
+            if h < r0:
+                break
+            while bottom < n_s and st[bottom] == k:
+                bottom += 1
+                k += 1
+            _row_to(lower, upper, face, k, lower, upper, face, h)
+            k += 1
+        # the straddlers' outcomes, in their order: left rows, right rows
+        l_box = np.empty((n_s, 6), np.float32)
+        l_face = np.empty(n_s, np.int32)
+        r_box = np.empty((n_s, 6), np.float32)
+        r_face = np.empty(n_s, np.int32)
+        pieces = np.empty((2, 6), np.float32)
+        n_lo = n_ro = 0
+        for t in range(n_s):
+            lok = rok = False
+            if s_split[t]:
+                lok, rok = split_reference(vertices, faces, s_face[t], axis, p, s_lower[t], s_upper[t], pieces)
+            if lok or rok:
+                if lok:
+                    for c in range(6):
+                        l_box[n_lo, c] = pieces[0, c]
+                    l_face[n_lo] = s_face[t]
+                    n_lo += 1
+                if rok:
+                    for c in range(6):
+                        r_box[n_ro, c] = pieces[1, c]
+                    r_face[n_ro] = s_face[t]
+                    n_ro += 1
+            else:  # kept whole, or no part found (then it goes right)
+                go_left = st[t] < mid and not s_split[t]
+                if go_left:
+                    for c in range(3):
+                        l_box[n_lo, c] = s_lower[t, c]
+                        l_box[n_lo, 3 + c] = s_upper[t, c]
+                    l_face[n_lo] = s_face[t]
+                    n_lo += 1
+                else:
+                    for c in range(3):
+                        r_box[n_ro, c] = s_lower[t, c]
+                        r_box[n_ro, 3 + c] = s_upper[t, c]
+                    r_face[n_ro] = s_face[t]
+                    n_ro += 1
+        g0 = b + n_dl
+        for t in range(n_lo):
+            for c in range(3):
+                lower[g0 + t, c] = l_box[t, c]
+                upper[g0 + t, c] = l_box[t, 3 + c]
+            face[g0 + t] = l_face[t]
+            _centroid_into(children_cb[0], l_box[t, :3], l_box[t, 3:])
+        for t in range(n_ro):
+            _centroid_into(children_cb[1], r_box[t, :3], r_box[t, 3:])
+        n_left = n_dl + n_lo
+        n_right = n_dr + n_ro
+        if d >= 0:
+            if n_right > d_cap:
+                raise RuntimeError("split partition: a right set larger than the room planned for it")
+            for t in range(n_ro):
+                for c in range(3):
+                    d_lower[d + t, c] = r_box[t, c]
+                    d_upper[d + t, c] = r_box[t, 3 + c]
+                d_face[d + t] = r_face[t]
+            for t in range(n_dr):
+                _row_to(lower, upper, face, r0 + t, d_lower, d_upper, d_face, d + n_ro + t)
+            children[0, 0] = b
+            children[0, 1] = n_left
+            children[0, 2] = cap
+            children[1, 0] = d
+            children[1, 1] = n_right
+            children[1, 2] = d_cap
+            return
+        if e + (n_ro - (n_s - n_lo)) > b + cap:
+            raise RuntimeError("split partition: more split pieces than the room planned for them")
+        # right rows: the rest of the gap, then behind DR
+        q = g0 + n_lo
+        for t in range(n_ro):
+            if q == r0:
+                q = e
+            for c in range(3):
+                lower[q, c] = r_box[t, c]
+                upper[q, c] = r_box[t, 3 + c]
+            face[q] = r_face[t]
+            q += 1
+    # rebalance the free space between the children, in proportion to their sizes
+    used = n_left + n_right
+    free = cap - used
+    free_left = free * n_left // used
+    if free_left > 0:
+        move_rows_up(lower, upper, face, b + n_left, b + n_left + free_left, n_right)
+    children[0, 0] = b
+    children[0, 1] = n_left
+    children[0, 2] = n_left + free_left
+    children[1, 0] = b + n_left + free_left
+    children[1, 1] = n_right
+    children[1, 2] = cap - n_left - free_left
+
+
+@parallel_kernel
+def finish_level(lower, upper, face, vertices, faces, groups, decisions, out_b, out_cap, flags, side_cb, d_lower,
+                 d_upper, d_face, children, children_cb):
+    """:func:`finish_group` for every group of a level in one segment that is split (action KEEP or
+    SPLIT); ``out_b[g] >= 0`` sends the right set of group ``g`` to ``d_*`` at ``out_b[g]``
+    (``out_cap[g]`` rows)."""
+    n_g = groups.shape[0]
+    counter = new_counter()
+    for _w in prange(workers(n_g)):
+        while True:
+            g = next_task(counter, n_g)
+            if g < 0:
+                break
+            a = int(decisions[g, D_ACTION])
+            if a == FINAL:
+                continue
+            finish_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2], a,
+                         int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), int(decisions[g, D_MID]),
+                         flags, side_cb[g], d_lower, d_upper, d_face, out_b[g], out_cap[g],
+                         children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])

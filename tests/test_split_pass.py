@@ -1,0 +1,178 @@
+"""The one-pass levels of BonsaiS's split partition (``builders/split_pass.py``) against the
+decide-then-apply levels (``split_partition(..., one_pass=False)``: a full scan of the rows to
+decide, then the partition), and its kernels against numpy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import grid_mesh, mixed_mesh, scene_path, triangle_soup
+
+from bonsai_bvh.builders.common import References
+from bonsai_bvh.builders.split_partition import split_partition
+from bonsai_bvh.kernels.aabb import face_references
+
+
+def _groups(part):
+    """Each final group's rows ``(face, lower xyz, upper xyz)``, sorted: what a group holds, whatever
+    the order of its rows."""
+    out = []
+    for b, n in part.groups:
+        rows = np.column_stack([part.face[b:b + n].astype(np.float64), part.lower[b:b + n], part.upper[b:b + n]])
+        out.append(rows[np.lexsort(rows.T[::-1])])
+    return out
+
+
+def _both(v, f, t, growth=0.2, max_references=2.0, **kw):
+    parts = []
+    for one_pass in (False, True):
+        refs = References(*face_references(v, f))
+        parts.append(split_partition(refs, (v, f), t, growth, max_references, one_pass=one_pass, **kw))
+    return parts
+
+
+def _assert_same(a, b):
+    ga, gb = _groups(a), _groups(b)
+    assert len(ga) == len(gb)
+    np.testing.assert_array_equal(a.groups, b.groups)  # same sizes at the same places
+    for x, y in zip(ga, gb):
+        np.testing.assert_array_equal(x, y)
+    assert a.stats == b.stats  # the same splits, growths, levels and bytes
+
+
+CASES = {
+    "mixed": (lambda: mixed_mesh(seed=2), dict(t=16, mode="mixed")),
+    "soup-all": (lambda: triangle_soup(3000, seed=31, spread=20), dict(t=64, mode="all")),
+    "soup-per-reference": (lambda: triangle_soup(3000, seed=31, spread=20), dict(t=64, mode="per_reference")),
+    "grid-keeps": (lambda: grid_mesh(40, 40, z_amp=0.4, seed=5), dict(t=32, mode="mixed")),  # no split pays
+    "huge-and-shrink": (lambda: triangle_soup(3000, seed=3, spread=20),
+                        dict(t=64, mode="mixed", huge=0.5, shrink=True)),
+    "no-growth-capped": (lambda: triangle_soup(3000, seed=4, spread=20),
+                         dict(t=32, mode="mixed", growth=0.0, max_references=1.05)),
+    "after-candidate-planes": (lambda: mixed_mesh(seed=5), dict(t=16, mode="mixed", n_planes=8, plane_levels=2)),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_one_pass_partition_equals_decide_then_apply(case):
+    """Every level partitioned first and decided on its straddlers gives the groups of the full
+    decide-then-apply levels: the same references in each, the same statistics (splits, levels,
+    growths, bytes). The cases cover the three split modes, huge straddlers kept whole, one-piece
+    shrinking, growth into new segments and the reference cap, and levels after candidate planes."""
+    make, kw = CASES[case]
+    v, f = make()
+    kw = dict(kw)
+    a, b = _both(v, f, kw.pop("t"), **kw)
+    if case == "grid-keeps":
+        assert a.stats["split_steps"] == 0 and a.stats["plain_steps"] > 10
+    else:
+        assert a.stats["split_steps"] > 0, "the case should split"
+    if case == "no-growth-capped":
+        assert a.stats["references_after_partition"] <= 1.05 * len(f) and a.stats["growths"] > 0
+    _assert_same(a, b)
+
+
+def test_one_pass_partition_equals_decide_then_apply_on_a_real_scene():
+    from bonsai_bvh.io import load_mesh
+
+    m = load_mesh(scene_path("sponza_dabrovic.obj.gz"))
+    v, f = np.ascontiguousarray(m.vertices, np.float32), np.ascontiguousarray(m.faces, np.int32)
+    a, b = _both(v, f, 512, mode="mixed")
+    assert a.stats["growths"] > 0 and a.stats["split_steps"] > 10
+    _assert_same(a, b)
+
+
+def test_marked_rows_finds_every_mark():
+    """Eight flags at a time, any start and end: the rows marked 2 or 3, not those left at 0 or 1."""
+    from bonsai_bvh.builders.split_pass import marked_rows
+
+    rng = np.random.default_rng(4)
+    flags = rng.choice(np.array([0, 1, 2, 3], np.uint8), 1000, p=[0.6, 0.3, 0.05, 0.05]).astype(np.uint8)
+    flags[64:200] = 0
+    for b, e in [(0, 1000), (3, 997), (7, 9), (8, 16), (64, 200), (63, 201), (500, 500), (999, 1000)]:
+        np.testing.assert_array_equal(marked_rows(flags, b, e), b + np.flatnonzero(flags[b:e] >= 2))
+
+
+def test_pass_group_partitions_by_centroid_and_bounds_the_disjoint_rows():
+    """``pass_group``: rows ``[b, mid)`` have their centroid below the midpoint plane and the others
+    not; the same rows as before; the straddlers marked and only they; the boxes and centroid
+    bounds of the rows wholly on one side equal numpy's."""
+    from bonsai_bvh.builders.split_pass import STRADDLER, pass_group
+    from bonsai_bvh.kernels.rows import centroid_bounds, midpoint_plane
+
+    v, f = mixed_mesh(seed=9)
+    lo, hi, fc = face_references(v, f)
+    n = len(fc)
+    b, m = 37, n - 80  # a group inside the arrays
+    cb = np.empty(6, np.float32)
+    centroid_bounds(lo, hi, b, b + m, cb)
+    axis, plane2 = midpoint_plane(cb)
+    p = plane2 * np.float32(0.5)
+    flags = np.zeros(-(-n // 8) * 8, np.uint8)
+    flags[b + m:] = 1  # rows outside the group: never touched
+    before = np.column_stack([fc[b:b + m], lo[b:b + m], hi[b:b + m]])
+    l2, h2, f2 = lo.copy(), hi.copy(), fc.copy()
+    side = np.empty((4, 6), np.float32)
+    got_axis, got_plane, mid, n_dl, n_dr = pass_group(l2, h2, f2, b, m, cb, 8, flags, side)
+    assert (got_axis, got_plane) == (axis, plane2)
+    after = np.column_stack([f2[b:b + m], l2[b:b + m], h2[b:b + m]])
+    key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
+    np.testing.assert_array_equal(key(after), key(before))
+    np.testing.assert_array_equal(l2[:b], lo[:b])
+    np.testing.assert_array_equal(f2[b + m:], fc[b + m:])
+    c = l2[b:b + m, axis] + h2[b:b + m, axis]
+    assert (c[:mid - b] < plane2).all() and not (c[mid - b:] < plane2).any()
+    strad = (l2[b:b + m, axis] < p) & (p < h2[b:b + m, axis])
+    np.testing.assert_array_equal(flags[b:b + m] == STRADDLER, strad)
+    assert (flags[:b] == 0).all() and (flags[b + m:] == 1).all()
+    left = np.arange(m) < mid - b
+    for k, sel in ((0, left & ~strad), (1, ~left & ~strad)):
+        assert sel.sum() == (n_dl, n_dr)[k] > 0
+        rl, rh = l2[b:b + m][sel], h2[b:b + m][sel]
+        np.testing.assert_array_equal(side[k], np.concatenate([rl.min(0), rh.max(0)]))
+        cen = rl + rh
+        np.testing.assert_array_equal(side[2 + k], np.concatenate([cen.min(0), cen.max(0)]))
+    # a group of at most t_max references is left alone
+    l3, h3, f3 = lo.copy(), hi.copy(), fc.copy()
+    assert pass_group(l3, h3, f3, b, m, cb, m, flags, side)[0] == -1
+    np.testing.assert_array_equal(f3, fc)
+
+
+def test_finish_raises_beyond_the_planned_room():
+    """A SPLIT whose marks ask for more pieces than the room planned for them (a builder bug)
+    raises instead of writing into the next group's rows or past a new segment."""
+    from bonsai_bvh.builders.split_pass import STRADDLER_SPLIT, finish_group, pass_group
+    from bonsai_bvh.builders.split_partition import SPLIT
+    from bonsai_bvh.kernels.rows import centroid_bounds
+
+    v, f = mixed_mesh(seed=11)
+    lo, hi, fc = face_references(v, f)
+    n = len(fc)
+    room = 2
+    for out in (False, True):
+        size = n + room + 8
+        l2, h2 = np.zeros((size, 3), np.float32), np.zeros((size, 3), np.float32)
+        f2 = np.full(size, -1, np.int32)
+        l2[:n], h2[:n], f2[:n] = lo, hi, fc
+        flags = np.zeros(-(-size // 8) * 8, np.uint8)
+        cb = np.empty(6, np.float32)
+        centroid_bounds(l2, h2, 0, n, cb)
+        side = np.empty((4, 6), np.float32)
+        axis, plane2, mid, _, _ = pass_group(l2, h2, f2, 0, n, cb, 8, flags, side)
+        marked = flags >= 2
+        assert marked.sum() > 4
+        flags[marked] = STRADDLER_SPLIT  # split them all, whatever the room
+        children = np.zeros((2, 3), np.int64)
+        ccb = np.empty((2, 6), np.float32)
+        d_lo, d_hi = np.zeros((12, 3), np.float32), np.zeros((12, 3), np.float32)
+        d_fc = np.full(12, -1, np.int32)
+        if out:
+            with pytest.raises(RuntimeError, match="than the room planned"):
+                finish_group(l2, h2, f2, v, f, 0, n, n, SPLIT, axis, plane2, mid, flags, side, d_lo, d_hi, d_fc, 0, 8,
+                             children, ccb)
+            assert (d_fc == -1).all()
+        else:
+            with pytest.raises(RuntimeError, match="more split pieces than the room"):
+                finish_group(l2, h2, f2, v, f, 0, n, n + room, SPLIT, axis, plane2, mid, flags, side, d_lo, d_hi,
+                             d_fc, -1, 0, children, ccb)
+            assert (f2[n:] == -1).all()  # nothing written past the group's slice
