@@ -49,7 +49,11 @@ split triangles. For each group, level by level (DESIGN.md section 3.2):
 
 Each level's groups are decided in parallel (:func:`decide_level`); on the levels with candidate
 planes, which hold one to a few large groups, the work is spread over (group, candidate) tasks
-instead (:func:`decide_level_planes`, the same decisions).
+instead (:func:`decide_level_planes`, the same decisions). The levels with the midpoint plane
+alone (bonsais' default: all of them) take one pass over the rows instead of four
+(``split_pass.py``: partition by centroid first, then decide on the straddlers, about 1 % of the
+rows); :func:`decide_level` and :func:`apply_level` stay as the reference of the tests
+(``one_pass=False``), with the same groups and statistics.
 
 **Memory, in place and growing (the slides).** One segment of ``(1 + growth) N`` rows (references
 and a decision flag each), filled in place. Each group owns a slice ``[b, b + cap)`` holding its
