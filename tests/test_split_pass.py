@@ -23,11 +23,18 @@ def _groups(part):
     return out
 
 
-def _both(v, f, t, growth=0.2, max_references=2.0, **kw):
+def _both(v, f, t, growth=0.2, max_references=2.0, loose=0.0, **kw):
+    """Both paths on the mesh's references; ``loose`` > 0 grows every reference box by that fraction
+    of its extent on each side (a box larger than its triangle: a straddler may then have its
+    triangle on one side only, and splitting shrinks it to one piece)."""
     parts = []
     for one_pass in (False, True):
-        refs = References(*face_references(v, f))
-        parts.append(split_partition(refs, (v, f), t, growth, max_references, one_pass=one_pass, **kw))
+        lo, hi, fc = face_references(v, f)
+        if loose:
+            ext = hi - lo
+            lo, hi = (lo - loose * ext).astype(np.float32), (hi + loose * ext).astype(np.float32)
+        parts.append(split_partition(References(lo, hi, fc), (v, f), t, growth, max_references, one_pass=one_pass,
+                                     **kw))
     return parts
 
 
@@ -50,6 +57,9 @@ CASES = {
     "no-growth-capped": (lambda: triangle_soup(3000, seed=4, spread=20),
                          dict(t=32, mode="mixed", growth=0.0, max_references=1.05)),
     "after-candidate-planes": (lambda: mixed_mesh(seed=5), dict(t=16, mode="mixed", n_planes=8, plane_levels=2)),
+    "loose-boxes-all": (lambda: triangle_soup(2000, seed=8, spread=20), dict(t=32, mode="all", loose=0.4)),
+    "loose-boxes-shrink": (lambda: triangle_soup(2000, seed=8, spread=20),
+                           dict(t=32, mode="per_reference", shrink=True, loose=0.4)),
 }
 
 
@@ -67,6 +77,8 @@ def test_one_pass_partition_equals_decide_then_apply(case):
         assert a.stats["split_steps"] == 0 and a.stats["plain_steps"] > 10
     else:
         assert a.stats["split_steps"] > 0, "the case should split"
+    if case == "loose-boxes-shrink":
+        assert a.stats["one_piece_shrunk"] > 10
     if case == "no-growth-capped":
         assert a.stats["references_after_partition"] <= 1.05 * len(f) and a.stats["growths"] > 0
     _assert_same(a, b)
