@@ -381,14 +381,17 @@ def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mo
     """Steps 1-4 (:func:`pass_group`, :func:`decide_straddlers`) for every group ``(b, n, cap)`` of
     a level in one segment: ``out`` gets one row of ``N_PASS`` decisions per group, ``side_cb`` one
     ``(4, 6)`` block (the boxes of DL and DR, the centroid bounds of the two sides' disjoint
-    rows)."""
+    rows). The groups are taken largest first (a level often holds one group far larger than the
+    others; the order changes no result)."""
     n_g = groups.shape[0]
+    order = np.argsort(-groups[:, 1])
     counter = new_counter()
     for _w in prange(workers(n_g)):
         while True:
-            g = next_task(counter, n_g)
-            if g < 0:
+            k = next_task(counter, n_g)
+            if k < 0:
                 break
+            g = order[k]
             b = groups[g, 0]
             n = groups[g, 1]
             axis, plane2, mid, n_dl, n_dr = pass_group(lower, upper, face, b, n, groups_cb[g], t_max, flags,
@@ -568,14 +571,16 @@ def finish_level(lower, upper, face, vertices, faces, groups, decisions, out_b, 
                  d_upper, d_face, children, children_cb):
     """:func:`finish_group` for every group of a level in one segment that is split (action KEEP or
     SPLIT); ``out_b[g] >= 0`` sends the right set of group ``g`` to ``d_*`` at ``out_b[g]``
-    (``out_cap[g]`` rows)."""
+    (``out_cap[g]`` rows). The groups are taken largest first, as in :func:`pass_level`."""
     n_g = groups.shape[0]
+    order = np.argsort(-groups[:, 1])
     counter = new_counter()
     for _w in prange(workers(n_g)):
         while True:
-            g = next_task(counter, n_g)
-            if g < 0:
+            k = next_task(counter, n_g)
+            if k < 0:
                 break
+            g = order[k]
             a = int(decisions[g, D_ACTION])
             if a == FINAL:
                 continue
