@@ -41,7 +41,7 @@ from ..kernels.aabb import half_area
 from ..kernels.bins import coords4, ref_row
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import box_area, clear_bounds, grow_box, midpoint_plane, move_rows_up, union_area
+from ..kernels.rows import box_area, clear_bounds, grow_box, midpoint_plane, union_area
 from ..kernels.simd import splat8f, vadd, vget, vmax
 from ..kernels.tasks import new_counter, next_task, workers
 from .split_partition import (D_ACTION, D_AXIS, D_EXTRA, D_HUGE, D_KEEP, D_PLANE, D_RIGHT, D_SHRUNK, D_SPLIT,
@@ -552,12 +552,17 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
                 upper[q, c] = r_box[t, 3 + c]
             face[q] = r_face[t]
             q += 1
-    # rebalance the free space between the children, in proportion to their sizes
+    # rebalance the free space between the children, in proportion to their sizes: the right set
+    # starts free_left rows later. Its order is free, so only its first rows move, to its end
+    # (min(free_left, n_right) rows, where shifting it all moved n_right)
     used = n_left + n_right
     free = cap - used
     free_left = free * n_left // used
-    if free_left > 0:
-        move_rows_up(lower, upper, face, b + n_left, b + n_left + free_left, n_right)
+    k = min(free_left, n_right)
+    src = b + n_left
+    dst = b + n_left + max(n_right, free_left)
+    for t in range(k):
+        _row_to(lower, upper, face, src + t, lower, upper, face, dst + t)
     children[0, 0] = b
     children[0, 1] = n_left
     children[0, 2] = n_left + free_left
