@@ -850,13 +850,17 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         action = dec[:, D_ACTION].astype(np.int64)
         extra = dec[:, D_EXTRA].astype(np.int64)
         # the hard cap: splits in group order while the total stays within it, the rest keep
-        for g in np.flatnonzero(action == SPLIT):
-            if total + extra[g] > cap_total:
-                action[g] = KEEP
-                extra[g] = 0
-                dec[g, D_ACTION] = KEEP
-            else:
-                total += extra[g]
+        splits = np.flatnonzero(action == SPLIT)
+        if total + int(extra[splits].sum()) <= cap_total:
+            total += int(extra[splits].sum())  # all fit (the common case): no loop over them
+        else:
+            for g in splits:
+                if total + extra[g] > cap_total:
+                    action[g] = KEEP
+                    extra[g] = 0
+                    dec[g, D_ACTION] = KEEP
+                else:
+                    total += extra[g]
         n_split += int((action == SPLIT).sum())
         n_keep += int((action == KEEP).sum())
         n_huge += int(dec[action == SPLIT, D_HUGE].sum())
@@ -894,9 +898,10 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                 apply_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
                             np.ascontiguousarray(dec[idx, :N_DEC]), out_b[idx], out_cap[idx], fl, d_lower, d_upper,
                             d_face, sub_c, sub_cb)
-            rows = np.stack([2 * idx, 2 * idx + 1], 1).ravel()
-            children[rows] = sub_c
-            children_cb[rows] = sub_cb
+            children[2 * idx] = sub_c[0::2]
+            children[2 * idx + 1] = sub_c[1::2]
+            children_cb[2 * idx] = sub_cb[0::2]
+            children_cb[2 * idx + 1] = sub_cb[1::2]
         keep = np.repeat(~fin, 2)
         level = np.column_stack([child_seg[keep], children[keep]]).astype(np.int64)
         level_cb = children_cb[keep]
