@@ -22,8 +22,14 @@ So this module partitions first and decides afterwards, on the straddlers alone:
    straddlers' holes on each side with rows from the inner end of that side (a few moves), which
    leaves a gap of the straddlers' size between DL and DR; the left parts fill it from the left,
    the right parts from the right and then behind DR (or the right set goes to the level's new
-   segment, as in ``apply_group_out``). Then the free space is shared between the children as
-   before.
+   segment, as in ``apply_group_out``). Then the free space is shared between the children in
+   proportion to their sizes, as before, but the right set's order is free: only its first
+   ``min(free_left, n_right)`` rows move, to its end, where ``apply_group`` shifts all of it.
+
+A level's groups are taken largest first (the order changes no result). Measured (``ab.py``, 6
+scenes, 5-7 rounds, build + structure of bonsais against the decide-then-apply levels): x0.82-0.87
+at 1 thread and x0.80-0.92 at 2 for the one pass, then x0.95-0.97 and x0.92-0.95 for the partial
+move; Crytek Sponza's split partition 48 -> 20 ms at 2 threads in all.
 
 The final groups hold the same references as ``split_partition``'s decide and apply path
 (``split_partition(..., one_pass=False)``, kept as the reference for the tests), in another row
