@@ -146,7 +146,9 @@ def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
     i = b
     j = b + n - 1
     # Hoare partition, every row classified exactly once where it lies: the classification adds it
-    # to its side (a straddler is only marked), so a swap afterwards changes nothing of it
+    # to its side (a straddler is only marked), so a swap afterwards changes nothing of it. The
+    # classification is written out in both scans: as one helper inlined at the Numba IR level
+    # (returning the side and the seven accumulators) the split partition took 1.8-2.7x as long
     while True:
         stop_i = False
         while i <= j:
