@@ -51,7 +51,8 @@ from ..kernels.rows import box_area, clear_bounds, grow_box, midpoint_plane, uni
 from ..kernels.simd import splat8f, vadd, vget, vmax
 from ..kernels.tasks import new_counter, next_task, workers
 from .split_partition import (D_ACTION, D_AXIS, D_EXTRA, D_HUGE, D_KEEP, D_PLANE, D_RIGHT, D_SHRUNK, D_SPLIT,
-                              FINAL, INF32, KEEP, MODE_ALL, MODE_MIXED, MODE_PER_REFERENCE, N_DEC, SPLIT)
+                              FINAL, INF32, KEEP, MODE_ALL, MODE_MIXED, MODE_PER_REFERENCE, N_DEC, SPLIT,
+                              _copy_row)
 
 D_MID = N_DEC
 """Column of a level's decisions (beyond ``split_partition``'s ``N_DEC``): where the pass put the
@@ -62,14 +63,6 @@ STRADDLER, STRADDLER_SPLIT = 2, 3
 """Flag bytes of a straddler between the pass and the finish: kept whole, split. Every other row's
 flag is below ``STRADDLER`` (the two-pass path leaves 0 or 1 behind), and the finish clears the
 marks, so outside a level no row is marked."""
-
-
-@kernel
-def _row_to(lower, upper, face, r, d_lower, d_upper, d_face, q):
-    for k in range(3):
-        d_lower[q, k] = lower[r, k]
-        d_upper[q, k] = upper[r, k]
-    d_face[q] = face[r]
 
 
 @kernel
@@ -452,7 +445,7 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
         n_ol = 0
         for t in range(n_s):
             r = st[t]
-            _row_to(lower, upper, face, r, s_lower, s_upper, s_face, t)
+            _copy_row(lower, upper, face, r, s_lower, s_upper, s_face, t)
             s_split[t] = flags[r] == STRADDLER_SPLIT
             flags[r] = 0
             if r < mid:
@@ -470,7 +463,7 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
             while top >= 0 and st[top] == k:
                 top -= 1
                 k -= 1
-            _row_to(lower, upper, face, k, lower, upper, face, h)
+            _copy_row(lower, upper, face, k, lower, upper, face, h)
             k -= 1
         r0 = e - n_dr
         bottom = n_ol
@@ -482,7 +475,7 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
             while bottom < n_s and st[bottom] == k:
                 bottom += 1
                 k += 1
-            _row_to(lower, upper, face, k, lower, upper, face, h)
+            _copy_row(lower, upper, face, k, lower, upper, face, h)
             k += 1
         # the straddlers' outcomes, in their order: left rows, right rows
         l_box = np.empty((n_s, 6), np.float32)
@@ -540,7 +533,7 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
                     d_upper[d + t, c] = r_box[t, 3 + c]
                 d_face[d + t] = r_face[t]
             for t in range(n_dr):
-                _row_to(lower, upper, face, r0 + t, d_lower, d_upper, d_face, d + n_ro + t)
+                _copy_row(lower, upper, face, r0 + t, d_lower, d_upper, d_face, d + n_ro + t)
             children[0, 0] = b
             children[0, 1] = n_left
             children[0, 2] = cap
@@ -570,7 +563,7 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
     src = b + n_left
     dst = b + n_left + max(n_right, free_left)
     for t in range(k):
-        _row_to(lower, upper, face, src + t, lower, upper, face, dst + t)
+        _copy_row(lower, upper, face, src + t, lower, upper, face, dst + t)
     children[0, 0] = b
     children[0, 1] = n_left
     children[0, 2] = n_left + free_left
