@@ -203,6 +203,59 @@ def test_treelet_optimum_on_small_trees():
             assert got == pytest.approx(best([(lo[i], hi[i]) for i in range(n_leaves)]), rel=1e-6)
 
 
+def _random_tree(rng, n_leaves, clustered):
+    """Binary nodes (root 0, siblings adjacent) over random leaf boxes, split at random counts:
+    a poor tree, so that treelets keep being replaced over several passes."""
+    from bonsai_bvh.layouts.binary import BinaryNodes
+
+    c = rng.random((n_leaves, 3)) * (3 if clustered else 50)
+    lo = (c - rng.random((n_leaves, 3))).astype(np.float32)
+    hi = (c + rng.random((n_leaves, 3))).astype(np.float32)
+    k = 2 * n_leaves - 1
+    L, U = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
+    first, count = np.zeros(k, np.int32), np.zeros(k, np.int32)
+    perm = rng.permutation(n_leaves)
+    items, nxt = [(0, 0, n_leaves)], 1  # (node, begin, end) over perm
+    while items:
+        x, b, e = items.pop()
+        if e - b == 1:
+            count[x], first[x] = 1, perm[b]
+            continue
+        m = int(rng.integers(b + 1, e))
+        first[x] = nxt
+        items += [(nxt, b, m), (nxt + 1, m, e)]
+        nxt += 2
+    for i in range(k - 1, -1, -1):  # children have larger indices
+        if count[i]:
+            L[i], U[i] = lo[first[i]], hi[first[i]]
+        else:
+            L[i] = np.minimum(L[first[i]], L[first[i] + 1])
+            U[i] = np.maximum(U[first[i]], U[first[i] + 1])
+    return BinaryNodes(L, U, first, count)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_treelet_memo_gives_the_same_trees(seed):
+    """Skipping the searches of treelets that have not changed since they were last kept
+    (``memo``, the default) gives the very trees of searching every treelet in every pass, with
+    fewer searches."""
+    from bonsai_bvh.builders.treelet import optimize
+
+    rng = np.random.default_rng(seed)
+    for n_leaves, clustered in ((40, True), (300, False), (600, True)):
+        nodes = _random_tree(rng, n_leaves, clustered)
+        for passes in (1, 3, 6):
+            s_memo, s_all = [], []
+            got, rep_memo = optimize(nodes, 7, passes, memo=True, searched=s_memo)
+            ref, rep_all = optimize(nodes, 7, passes, memo=False, searched=s_all)
+            assert rep_memo == rep_all and rep_all > 0
+            for a, b in zip(got, ref):
+                np.testing.assert_array_equal(a, b)
+            assert s_memo[0] <= s_all[0]
+            if passes > 1 and n_leaves >= 300:  # on 40 leaves every treelet may change each pass
+                assert s_memo[0] < s_all[0]
+
+
 @pytest.mark.parametrize("method", ["bonsai", "bonsais"])
 def test_both_kinds_of_mini_trees(method):
     """``mini_trees="binned"`` (the default: every group built by binned SAH over its rows) and

@@ -313,4 +313,10 @@ MUTANTS = [
     Mutant("task counter skips tasks", "kernels/tasks.py",
            (("i = fetch_add(counter, 1)", "i = fetch_add(counter, 2)"),),
            tests=["tests/test_tasks.py", "tests/test_builders.py"], why="every other subtree, mini tree or block of rays is never built or traced"),
+    Mutant("treelet memo ignores the treelet's leaves", "builders/treelet.py",
+           (("                for j in range(m):\n                    latest = max(latest, changed[leaves[j]])\n", ""),),
+           tests=["tests/test_bonsai.py"], why="a treelet whose leaf was rewritten by a replacement below is not searched again"),
+    Mutant("treelet memo stamps the replaced slots too early", "builders/treelet.py",
+           (("                    changed[slots[j]] = now\n", "                    changed[slots[j]] = now - 1\n"),),
+           tests=["tests/test_bonsai.py"], why="a treelet searched just before a replacement that changed it is skipped"),
 ]

@@ -332,7 +332,8 @@ def link_top_leaves(h_first, h_count, order, promoted, p_first, p_count, link):
 
 def top_tree(pool, promoted: np.ndarray, opts):
     """Sweep SAH over the promoted nodes (one per leaf), then ``opts.top_treelets`` passes of
-    treelet restructuring (``treelet.py``); returns ``((head_pool, link), treelets replaced)``."""
+    treelet restructuring (``treelet.py``); returns ``((head_pool, link), treelets replaced, treelet
+    searches run)``."""
     k = promoted.shape[0]
     lo = np.ascontiguousarray(pool.lower[promoted])
     hi = np.ascontiguousarray(pool.upper[promoted])
@@ -345,11 +346,12 @@ def top_tree(pool, promoted: np.ndarray, opts):
                   np.empty(k, np.int32), ct, ci, 1, 1)
     head_nodes, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
     replaced = 0
+    searched = []
     if int(opts.top_treelets) > 0:
         from ..layouts.binary import BinaryNodes
         from .treelet import optimize
 
-        (h_lo, h_hi, h_fi, h_co), replaced = optimize(head_nodes, 7, int(opts.top_treelets))
+        (h_lo, h_hi, h_fi, h_co), replaced = optimize(head_nodes, 7, int(opts.top_treelets), searched=searched)
         head_nodes = BinaryNodes(h_lo, h_hi, h_fi, h_co)
     h_first = head_nodes.first.copy()
     h_count = head_nodes.count.copy()
@@ -357,7 +359,7 @@ def top_tree(pool, promoted: np.ndarray, opts):
     link_top_leaves(h_first, h_count, orders[0], promoted, pool.first, pool.count, link)
     from ..layouts.binary import NodePool
 
-    return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced
+    return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced, sum(searched)
 
 
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
@@ -386,7 +388,7 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
         promoted = np.empty(k, np.int64)
         prune(pool.lower, pool.upper, pool.first, pool.count, roots, thr, promoted, np.zeros(0, np.uint8))
     with timer.phase("top tree"):
-        head, treelets = top_tree(pool, promoted, opts)
+        head, treelets, searches = top_tree(pool, promoted, opts)
         free_slots(pool.count, deleted, promoted)
     sizes = groups[:, 1] - groups[:, 0]
     # every array of the build (the partition's, then the mini trees': pool, pruning marks and the
@@ -404,7 +406,8 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),
              "mini_trees_pruned": int(deleted[roots].sum()),
-             "top_tree_leaves": int(k), "top_treelets_replaced": int(treelets), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
+             "top_tree_leaves": int(k), "top_treelets_replaced": int(treelets),
+             "top_treelet_searches": int(searches), "pruning_threshold_area": float(thr), "pruning_rounds": int(rounds),
              **extra_stats, "peak_bytes": int(peak), "allocated_bytes": int(allocated)}
     return BuildResult(pool, -1, References(lower, upper, face), timer.phases, stats, head=head)
 
