@@ -15,7 +15,8 @@ laid out again with siblings adjacent (``layouts/binary.py``).
 A pass after the first searches again only the treelets that a replacement has touched since they
 were last searched and kept (``memo``, exact: the same trees as searching them all). On the top
 trees of Sibenik, Crytek Sponza and Conference (about 640 inner nodes each, 4 passes), 1569-1696
-searches became 638-706, and the restructuring 5.9-6.4 ms -> 2.6-3.0 ms.
+searches became 629-702, and the restructuring took 0.40-0.46 of its time (3.6 -> 1.6 ms on
+Sibenik).
 
 Deterministic: a fixed visiting order and first-of-equals choices.
 """
@@ -125,11 +126,16 @@ def restructure(lo, hi, left, right, is_leaf, root, size, passes, memo):
     """Treelet optimisation of the tree ``left, right`` (node boxes ``lo, hi``, modified in place);
     returns ``(treelets replaced, treelet searches run)``.
 
-    ``memo``: skip the search of a treelet that was searched before without being replaced when no
-    node it is formed from has changed since (the same treelet again, with the same boxes: the
-    search would find the same answer). A node changes only when it is an inner node of a replaced
-    treelet (its children and box are rewritten); forming the treelet touches only its inner and
-    leaf nodes, so checking those suffices, and the trees are the same as without ``memo``.
+    ``memo``: skip the search of a treelet that was searched before without being replaced when none
+    of its inner nodes has changed since (the same treelet again, with the same boxes: the search
+    would find the same answer). A node changes only as an inner node of a replaced treelet (its
+    children and box are rewritten), and that treelet's root changes with it. So if a node that
+    forms ``x``'s treelet changed, so did an inner node of that treelet: the root of the replaced
+    treelet is the node itself or one of its ancestors, all of which down from ``x`` are inner
+    nodes of ``x``'s treelet, or it is an ancestor of ``x``, and then ``x`` is one of its inner
+    nodes or ``x``'s subtree stayed whole. Checking the leaves too was measured to change nothing
+    (a mutant that left them out survived the test against ``memo=False``). The trees are the
+    same as without ``memo``.
     """
     n_sub = 1 << size
     sub_lo = np.empty((n_sub, 3), np.float32)
@@ -176,8 +182,6 @@ def restructure(lo, hi, left, right, is_leaf, root, size, passes, memo):
                 latest = -1
                 for j in range(ni):
                     latest = max(latest, changed[inner[j]])
-                for j in range(m):
-                    latest = max(latest, changed[leaves[j]])
                 if latest < unchanged[x]:
                     continue
             now = searched
