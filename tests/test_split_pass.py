@@ -44,7 +44,13 @@ def _assert_same(a, b):
     np.testing.assert_array_equal(a.groups, b.groups)  # same sizes at the same places
     for x, y in zip(ga, gb):
         np.testing.assert_array_equal(x, y)
-    assert a.stats == b.stats  # the same splits, growths, levels and bytes
+    # the same splits, growths, levels and bytes, but for the one pass's boxes of the sides (4 x 6
+    # float32 per group of every level, counted with the level's arrays)
+    by = ("partition_allocated_bytes", "partition_peak_bytes")
+    assert {k: v for k, v in a.stats.items() if k not in by} == {k: v for k, v in b.stats.items() if k not in by}
+    extra = b.stats["partition_allocated_bytes"] - a.stats["partition_allocated_bytes"]
+    assert extra > 0 and extra % 96 == 0
+    assert 0 <= b.stats["partition_peak_bytes"] - a.stats["partition_peak_bytes"] <= extra
 
 
 CASES = {

@@ -320,4 +320,11 @@ MUTANTS = [
            (("                for j in range(ni):\n                    latest = max(latest, changed[inner[j]])",
              "                for j in range(1):\n                    latest = max(latest, changed[inner[j]])"),),
            tests=["tests/test_bonsai.py"], why="a treelet whose inner node below the root was rewritten is skipped"),
+    Mutant("reference cap ignored when the splits do not all fit", "builders/split_partition.py",
+           (("                if total + x > cap_total:\n                    dec[g, D_ACTION] = KEEP",
+             "                if total + x > 2 * cap_total:\n                    dec[g, D_ACTION] = KEEP"),),
+           tests=SPLIT_PASS, why="the partition makes more references than max_references allows"),
+    Mutant("moved right sets read from their old segment", "builders/split_partition.py",
+           (("nxt[k, 0] = new_seg if (side == 1 and out_b[g] >= 0) else level[g, 0]", "nxt[k, 0] = level[g, 0]"),),
+           tests=SPLIT_PASS, why="after a growth the right sets' rows are read where they no longer are: faces lost"),
 ]

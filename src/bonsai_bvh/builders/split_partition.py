@@ -778,6 +778,90 @@ class _Ledger:
         self.now -= int(nbytes)
 
 
+def _segments(seg: np.ndarray):
+    """``(segment, rows)`` for every segment that a level's groups (``seg``, their segments) lie
+    in; ``rows`` is None when there is one (then the level's arrays are passed as they are)."""
+    s0 = int(seg[0])
+    if (seg == s0).all():
+        return [(s0, None)]
+    return [(int(s), np.flatnonzero(seg == s)) for s in np.unique(seg)]
+
+
+@kernel
+def plan_level(groups, dec, total, cap_total, growth, out_b, out_cap, counts):
+    """Between a level's decisions and their execution, for its groups ``(b, n, cap)``: the hard
+    cap (splits in group order while the total of references stays within ``cap_total``, the rest
+    become KEEP in ``dec``), the counts of splits, keeps, huge straddlers kept and one-piece
+    shrinks added to ``counts``, and for every split whose slice is too small for it the rows
+    of its right set in the new segment (``out_b`` their start there, -1 for the other groups;
+    ``out_cap`` the room, the right set plus ``growth``). Returns ``(total, rows of the new
+    segment)``."""
+    n_g = groups.shape[0]
+    extra = 0
+    for g in range(n_g):
+        if int(dec[g, D_ACTION]) == SPLIT:
+            extra += int(dec[g, D_EXTRA])
+    if total + extra <= cap_total:
+        total += extra  # all fit (the common case)
+    else:
+        for g in range(n_g):
+            if int(dec[g, D_ACTION]) == SPLIT:
+                x = int(dec[g, D_EXTRA])
+                if total + x > cap_total:
+                    dec[g, D_ACTION] = KEEP
+                else:
+                    total += x
+    rows = 0
+    for g in range(n_g):
+        a = int(dec[g, D_ACTION])
+        out_b[g] = -1
+        out_cap[g] = 0
+        if a == SPLIT:
+            counts[0] += 1
+            counts[2] += int(dec[g, D_HUGE])
+            counts[3] += int(dec[g, D_SHRUNK])
+            if groups[g, 1] + int(dec[g, D_EXTRA]) > groups[g, 2]:
+                need = int(dec[g, D_RIGHT])
+                room = max(need, int(np.ceil(need * (1.0 + growth))))
+                out_b[g] = rows
+                out_cap[g] = room
+                rows += room
+        elif a == KEEP:
+            counts[1] += 1
+    return total, rows
+
+
+@kernel
+def next_level(level, dec, out_b, new_seg, children, children_cb):
+    """The next level's groups ``(segment, b, n, cap)`` and centroid bounds: the two children of
+    every group of ``level`` that was split (a right set moved out lies in segment ``new_seg``),
+    in order; and the groups that became final, ``(segment, b, n)``."""
+    n_g = level.shape[0]
+    n_fin = 0
+    for g in range(n_g):
+        if int(dec[g, D_ACTION]) == FINAL:
+            n_fin += 1
+    nxt = np.empty((2 * (n_g - n_fin), 4), np.int64)
+    nxt_cb = np.empty((2 * (n_g - n_fin), 6), np.float32)
+    done = np.empty((n_fin, 3), np.int64)
+    k = 0
+    f = 0
+    for g in range(n_g):
+        if int(dec[g, D_ACTION]) == FINAL:
+            for c in range(3):
+                done[f, c] = level[g, c]
+            f += 1
+            continue
+        for side in range(2):
+            nxt[k, 0] = new_seg if (side == 1 and out_b[g] >= 0) else level[g, 0]
+            for c in range(3):
+                nxt[k, 1 + c] = children[2 * g + side, c]
+            for c in range(6):
+                nxt_cb[k, c] = children_cb[2 * g + side, c]
+            k += 1
+    return nxt, nxt_cb, done
+
+
 def _segment(rows: int, ledger: _Ledger):
     ledger.alloc(rows * ROW_BYTES)
     flags = aligned_empty(-(-rows // 8) * 8, np.uint8)  # padded: split_pass reads it by words
@@ -815,6 +899,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     centroid_bounds(lower, upper, 0, n0, cb)
     level = np.array([[0, 0, n0, capacity]], np.int64)  # rows (segment, b, n, cap)
     level_cb = cb[None].copy()
+    ledger.alloc(level.nbytes + level_cb.nbytes)  # the level's arrays, of every level, are counted too
     final_groups = []  # rows (segment, b, n) that no longer change
     total = n0
     n_split = n_keep = growths = levels = n_huge = n_shrunk = 0
@@ -823,20 +908,31 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         levels += 1
         planes = int(n_planes) if levels <= plane_levels else 0
         fused = one_pass and planes == 0 and not aside
-        dec = np.zeros((level.shape[0], N_PASS), np.float64)
-        side = np.empty((level.shape[0], 4, 6), np.float32) if fused else None
-        for s in np.unique(level[:, 0]):
-            idx = np.flatnonzero(level[:, 0] == s)
+        n_g = level.shape[0]
+        dec = np.zeros((n_g, N_PASS), np.float64)
+        side = np.empty((n_g, 4, 6), np.float32) if fused else None
+        ranges = np.ascontiguousarray(level[:, 1:4])
+        parts = _segments(level[:, 0])
+        scratch = dec.nbytes + (side.nbytes if fused else 0) + ranges.nbytes + 2 * 8 * n_g + 2 * n_g * (24 + 24)
+        ledger.alloc(scratch)  # with out_b, out_cap, children and children_cb below
+        # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
+        for s, idx in parts:
             lo, hi, fc, fl = segs[s]
-            sub = np.empty((idx.size, N_PASS if fused else N_DEC), np.float64)
-            args = (lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
-                    np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge), bool(shrink))
+            whole = idx is None
+            args = (lo, hi, fc, vertices, faces, ranges if whole else np.ascontiguousarray(ranges[idx]),
+                    level_cb if whole else np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge),
+                    bool(shrink))
             if fused:
-                sub_side = np.empty((idx.size, 4, 6), np.float32)
-                pass_level(*args, fl, sub, sub_side)
-                side[idx] = sub_side
-                dec[idx] = sub
+                if whole:
+                    pass_level(*args, fl, dec, side)
+                else:
+                    sub = np.empty((idx.size, N_PASS), np.float64)
+                    sub_side = np.empty((idx.size, 4, 6), np.float32)
+                    pass_level(*args, fl, sub, sub_side)
+                    side[idx] = sub_side
+                    dec[idx] = sub
                 continue
+            sub = np.empty((n_g if whole else idx.size, N_DEC), np.float64)
             args = args + (bool(aside),)
             if planes > 0:
                 cand_flags = np.zeros((3, fl.shape[0]), np.uint8)
@@ -846,67 +942,59 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                 del cand_flags
             else:
                 decide_level(*args, 0, fl, sub)
-            dec[idx, :N_DEC] = sub
-        action = dec[:, D_ACTION].astype(np.int64)
-        extra = dec[:, D_EXTRA].astype(np.int64)
-        # the hard cap: splits in group order while the total stays within it, the rest keep
-        splits = np.flatnonzero(action == SPLIT)
-        if total + int(extra[splits].sum()) <= cap_total:
-            total += int(extra[splits].sum())  # all fit (the common case): no loop over them
-        else:
-            for g in splits:
-                if total + extra[g] > cap_total:
-                    action[g] = KEEP
-                    extra[g] = 0
-                    dec[g, D_ACTION] = KEEP
-                else:
-                    total += extra[g]
-        n_split += int((action == SPLIT).sum())
-        n_keep += int((action == KEEP).sum())
-        n_huge += int(dec[action == SPLIT, D_HUGE].sum())
-        n_shrunk += int(dec[action == SPLIT, D_SHRUNK].sum())
-        fin = action == FINAL
-        final_groups.extend(level[fin, :3].tolist())
-        short = (action == SPLIT) & (level[:, 2] + extra > level[:, 3])
-        out_b = np.full(level.shape[0], -1, np.int64)
-        out_cap = np.zeros(level.shape[0], np.int64)
-        new_seg = -1
-        if short.any():
-            # grow: a new segment for the right sets of the groups that ran out, each + `growth`
-            growths += 1
-            need = dec[short, D_RIGHT].astype(np.int64)
-            caps = np.maximum(need, np.ceil(need * (1.0 + growth)).astype(np.int64))
-            out_cap[short] = caps
-            out_b[short] = np.concatenate([[0], np.cumsum(caps)[:-1]])
-            segs.append(_segment(int(caps.sum()), ledger))
-            grown_rows += int(caps.sum())
-            new_seg = len(segs) - 1
-        children = np.zeros((2 * level.shape[0], 3), np.int64)
-        children_cb = np.empty((2 * level.shape[0], 6), np.float32)
-        child_seg = np.repeat(level[:, 0], 2)
-        child_seg[1::2][short] = new_seg
-        d_lower, d_upper, d_face, _ = segs[new_seg] if new_seg >= 0 else segs[0]
-        for s in np.unique(level[~fin, 0]):
-            idx = np.flatnonzero((level[:, 0] == s) & ~fin)
-            lo, hi, fc, fl = segs[s]
-            sub_c = np.zeros((2 * idx.size, 3), np.int64)
-            sub_cb = np.empty((2 * idx.size, 6), np.float32)
-            if fused:
-                finish_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]), dec[idx],
-                             out_b[idx], out_cap[idx], fl, side[idx], d_lower, d_upper, d_face, sub_c, sub_cb)
+            if whole:
+                dec[:, :N_DEC] = sub
             else:
-                apply_level(lo, hi, fc, vertices, faces, np.ascontiguousarray(level[idx, 1:4]),
-                            np.ascontiguousarray(dec[idx, :N_DEC]), out_b[idx], out_cap[idx], fl, d_lower, d_upper,
-                            d_face, sub_c, sub_cb)
-            children[2 * idx] = sub_c[0::2]
-            children[2 * idx + 1] = sub_c[1::2]
-            children_cb[2 * idx] = sub_cb[0::2]
-            children_cb[2 * idx + 1] = sub_cb[1::2]
-        keep = np.repeat(~fin, 2)
-        level = np.column_stack([child_seg[keep], children[keep]]).astype(np.int64)
-        level_cb = children_cb[keep]
+                dec[idx, :N_DEC] = sub
+        # 2. the reference cap, the counts and the room of the right sets that need a new segment
+        out_b = np.empty(n_g, np.int64)
+        out_cap = np.empty(n_g, np.int64)
+        counts = np.zeros(4, np.int64)
+        total, seg_rows = plan_level(ranges, dec, total, cap_total, float(growth), out_b, out_cap, counts)
+        n_split += int(counts[0])
+        n_keep += int(counts[1])
+        n_huge += int(counts[2])
+        n_shrunk += int(counts[3])
+        new_seg = -1
+        if seg_rows > 0:
+            growths += 1
+            segs.append(_segment(int(seg_rows), ledger))
+            grown_rows += int(seg_rows)
+            new_seg = len(segs) - 1
+        # 3. carry the decisions out (FINAL groups are skipped by the kernels)
+        children = np.zeros((2 * n_g, 3), np.int64)
+        children_cb = np.empty((2 * n_g, 6), np.float32)
+        d_lower, d_upper, d_face, _ = segs[new_seg] if new_seg >= 0 else segs[0]
+        for s, idx in parts:
+            lo, hi, fc, fl = segs[s]
+            whole = idx is None
+            if whole:
+                sub_r, sub_dec, sub_b, sub_cap, sub_c, sub_cb = ranges, dec, out_b, out_cap, children, children_cb
+            else:
+                sub_r, sub_dec = np.ascontiguousarray(ranges[idx]), np.ascontiguousarray(dec[idx])
+                sub_b, sub_cap = out_b[idx], out_cap[idx]
+                sub_c = np.zeros((2 * idx.size, 3), np.int64)
+                sub_cb = np.empty((2 * idx.size, 6), np.float32)
+            if fused:
+                finish_level(lo, hi, fc, vertices, faces, sub_r, sub_dec, sub_b, sub_cap, fl,
+                             side if whole else np.ascontiguousarray(side[idx]), d_lower, d_upper, d_face, sub_c,
+                             sub_cb)
+            else:
+                apply_level(lo, hi, fc, vertices, faces, sub_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
+                            sub_cap, fl, d_lower, d_upper, d_face, sub_c, sub_cb)
+            if not whole:
+                children[2 * idx] = sub_c[0::2]
+                children[2 * idx + 1] = sub_c[1::2]
+                children_cb[2 * idx] = sub_cb[0::2]
+                children_cb[2 * idx + 1] = sub_cb[1::2]
+        # 4. the next level: the children of the groups that were split; the others are final
+        old = level.nbytes + level_cb.nbytes
+        level, level_cb, done = next_level(level, dec, out_b, new_seg, children, children_cb)
+        ledger.alloc(level.nbytes + level_cb.nbytes + done.nbytes)
+        ledger.free(old + scratch)
+        final_groups.append(done)
     # gather the groups into one compact array: in place in the first segment when they fit
-    groups = np.array(final_groups, np.int64).reshape(-1, 3)
+    groups = np.concatenate(final_groups) if final_groups else np.zeros((0, 3), np.int64)
     groups = groups[np.lexsort((groups[:, 1], groups[:, 0]))]  # by segment, then position
     sizes = groups[:, 2]
     r_total = int(sizes.sum())
