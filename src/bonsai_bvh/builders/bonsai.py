@@ -36,7 +36,8 @@ D. **Top tree.** Sweep SAH over the promoted nodes' boxes, one per leaf, then ``
    passes at 4-wide; measured again at 8-wide with binned mini trees, 4 passes against 2: work per
    ray 0.990 / 0.988 / 0.990 (Crytek Sponza 0.94 / 0.95 / 0.95, Country Kitchen 0.96 / 0.92 /
    0.95, no scene above 1.002), BonsaiS 0.999, build time within noise (1.00 / 1.02); 0 passes do
-   3.4-4.2 % more work than 2.
+   3.4-4.2 % more work than 2. Passes after the first search only the treelets that a replacement
+   has touched (``treelet.py``), so the later passes cost little (``top_treelet_searches``).
 
 ``T`` ("auto"): see :func:`auto_mini_tree_size` (the power of two nearest N/256 in [512, 8192]).
 """

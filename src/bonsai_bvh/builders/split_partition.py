@@ -53,7 +53,11 @@ instead (:func:`decide_level_planes`, the same decisions). The levels with the m
 alone (bonsais' default: all of them) take one pass over the rows instead of four
 (``split_pass.py``: partition by centroid first, then decide on the straddlers, about 1 % of the
 rows); :func:`decide_level` and :func:`apply_level` stay as the reference of the tests
-(``one_pass=False``), with the same groups and statistics.
+(``one_pass=False``), with the same groups and statistics (but for the bytes of the one pass's
+side boxes). Between a level's kernels the driver runs two small compiled steps,
+:func:`plan_level` (the reference cap, the counts, the growth room) and :func:`next_level` (the
+children), instead of about twenty numpy calls per level: 1.5-2 ms less per build of a small
+scene (Sibenik, T = 512, 17 levels).
 
 **Memory, in place and growing (the slides).** One segment of ``(1 + growth) N`` rows (references
 and a decision flag each), filled in place. Each group owns a slice ``[b, b + cap)`` holding its
