@@ -56,8 +56,8 @@ rows); :func:`decide_level` and :func:`apply_level` stay as the reference of the
 (``one_pass=False``), with the same groups and statistics (but for the bytes of the one pass's
 side boxes). Between a level's kernels the driver runs two small compiled steps,
 :func:`plan_level` (the reference cap, the counts, the growth room) and :func:`next_level` (the
-children), instead of about twenty numpy calls per level: 1.5-2 ms less per build of a small
-scene (Sibenik, T = 512, 17 levels).
+children), instead of about twenty numpy calls per level: Sibenik's bonsais build (T = 512, 17
+levels) 34.4 -> 31.8 ms at 2 threads (``benchmarks/ab.py``, paired).
 
 **Memory, in place and growing (the slides).** One segment of ``(1 + growth) N`` rows (references
 and a decision flag each), filled in place. Each group owns a slice ``[b, b + cap)`` holding its
