@@ -256,6 +256,35 @@ def test_treelet_memo_gives_the_same_trees(seed):
                 assert s_memo[0] < s_all[0]
 
 
+@pytest.mark.parametrize("most", [1, 5, 40])
+def test_treelet_subtrees_in_parallel_give_the_serial_trees(most):
+    """The subtrees of at most ``most`` inner nodes searched in parallel before the nodes above
+    them give the trees of one post-order pass on one thread (``most=0``), with the same counts,
+    at 1 and 2 threads."""
+    import numba
+
+    from bonsai_bvh.builders.treelet import optimize
+
+    rng = np.random.default_rng(11)
+    before = numba.get_num_threads()
+    try:
+        for n_leaves, clustered in ((120, True), (500, False)):
+            nodes = _random_tree(rng, n_leaves, clustered)
+            for memo in (True, False):
+                s_ref = []
+                ref, rep_ref = optimize(nodes, 7, 4, memo=memo, searched=s_ref, most=0)
+                assert rep_ref > 0
+                for threads in (1, 2):
+                    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+                    s_got = []
+                    got, rep_got = optimize(nodes, 7, 4, memo=memo, searched=s_got, most=most)
+                    assert (rep_got, s_got) == (rep_ref, s_ref)
+                    for a, b in zip(got, ref):
+                        np.testing.assert_array_equal(a, b)
+    finally:
+        numba.set_num_threads(before)
+
+
 @pytest.mark.parametrize("method", ["bonsai", "bonsais"])
 def test_both_kinds_of_mini_trees(method):
     """``mini_trees="binned"`` (the default: every group built by binned SAH over its rows) and
