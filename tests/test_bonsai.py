@@ -193,7 +193,7 @@ def test_treelet_optimum_on_small_trees():
                 else:
                     L[i] = np.minimum(L[first[i]], L[first[i] + 1])
                     U[i] = np.maximum(U[first[i]], U[first[i] + 1])
-            (nl, nu, nf, nc), _ = optimize(BinaryNodes(L, U, first, count), 7, 1)
+            (nl, nu, nf, nc), _, _ = optimize(BinaryNodes(L, U, first, count), 7, 1)
             inner = nc == 0
             got = sum(area(nl[i], nu[i]) for i in np.flatnonzero(inner))
             assert sorted(nf[nc > 0].tolist()) == list(range(n_leaves))
@@ -245,15 +245,14 @@ def test_treelet_memo_gives_the_same_trees(seed):
     for n_leaves, clustered in ((40, True), (300, False), (600, True)):
         nodes = _random_tree(rng, n_leaves, clustered)
         for passes in (1, 3, 6):
-            s_memo, s_all = [], []
-            got, rep_memo = optimize(nodes, 7, passes, memo=True, searched=s_memo)
-            ref, rep_all = optimize(nodes, 7, passes, memo=False, searched=s_all)
+            got, rep_memo, s_memo = optimize(nodes, 7, passes, memo=True)
+            ref, rep_all, s_all = optimize(nodes, 7, passes, memo=False)
             assert rep_memo == rep_all and rep_all > 0
             for a, b in zip(got, ref):
                 np.testing.assert_array_equal(a, b)
-            assert s_memo[0] <= s_all[0]
+            assert s_memo <= s_all
             if passes > 1 and n_leaves >= 300:  # on 40 leaves every treelet may change each pass
-                assert s_memo[0] < s_all[0]
+                assert s_memo < s_all
 
 
 @pytest.mark.parametrize("most", [1, 5, 40])
@@ -271,13 +270,11 @@ def test_treelet_subtrees_in_parallel_give_the_serial_trees(most):
         for n_leaves, clustered in ((120, True), (500, False)):
             nodes = _random_tree(rng, n_leaves, clustered)
             for memo in (True, False):
-                s_ref = []
-                ref, rep_ref = optimize(nodes, 7, 4, memo=memo, searched=s_ref, most=0)
+                ref, rep_ref, s_ref = optimize(nodes, 7, 4, memo=memo, most=0)
                 assert rep_ref > 0
                 for threads in (1, 2):
                     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-                    s_got = []
-                    got, rep_got = optimize(nodes, 7, 4, memo=memo, searched=s_got, most=most)
+                    got, rep_got, s_got = optimize(nodes, 7, 4, memo=memo, most=most)
                     assert (rep_got, s_got) == (rep_ref, s_ref)
                     for a, b in zip(got, ref):
                         np.testing.assert_array_equal(a, b)

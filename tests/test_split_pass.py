@@ -38,7 +38,7 @@ def _both(v, f, t, growth=0.2, max_references=2.0, loose=0.0, **kw):
     return parts
 
 
-def _assert_same(a, b):
+def _assert_same(a, b, plane_groups=0):
     ga, gb = _groups(a), _groups(b)
     assert len(ga) == len(gb)
     np.testing.assert_array_equal(a.groups, b.groups)  # same sizes at the same places
@@ -49,7 +49,9 @@ def _assert_same(a, b):
     by = ("partition_allocated_bytes", "partition_peak_bytes")
     assert {k: v for k, v in a.stats.items() if k not in by} == {k: v for k, v in b.stats.items() if k not in by}
     extra = b.stats["partition_allocated_bytes"] - a.stats["partition_allocated_bytes"]
-    assert extra > 0 and extra % 96 == 0
+    # the levels hold 1 + 2 (splits + keeps) groups in all (every group not final has two
+    # children); those of the levels with candidate planes (``plane_groups``) have no side boxes
+    assert extra == 96 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]) - plane_groups)
     assert 0 <= b.stats["partition_peak_bytes"] - a.stats["partition_peak_bytes"] <= extra
 
 
@@ -87,7 +89,8 @@ def test_one_pass_partition_equals_decide_then_apply(case):
         assert a.stats["one_piece_shrunk"] > 10
     if case == "no-growth-capped":
         assert a.stats["references_after_partition"] <= 1.05 * len(f) and a.stats["growths"] > 0
-    _assert_same(a, b)
+    # the levels with candidate planes hold 1, 2, 4, ... groups: none is final that high up
+    _assert_same(a, b, 2 ** kw["plane_levels"] - 1 if kw.get("n_planes") else 0)
 
 
 def test_one_pass_partition_equals_decide_then_apply_on_a_real_scene():

@@ -346,13 +346,12 @@ def top_tree(pool, promoted: np.ndarray, opts):
     sweep_subtree(box, orders, 0, 0, k, topdown.START, *top, np.empty(k, np.float32), np.empty(k, np.uint8),
                   np.empty(k, np.int32), ct, ci, 1, 1)
     head_nodes, _ = compact(top, 0, lo, hi, np.arange(k, dtype=np.int32))
-    replaced = 0
-    searched = []
+    replaced = searched = 0
     if int(opts.top_treelets) > 0:
         from ..layouts.binary import BinaryNodes
         from .treelet import optimize
 
-        (h_lo, h_hi, h_fi, h_co), replaced = optimize(head_nodes, 7, int(opts.top_treelets), searched=searched)
+        (h_lo, h_hi, h_fi, h_co), replaced, searched = optimize(head_nodes, 7, int(opts.top_treelets))
         head_nodes = BinaryNodes(h_lo, h_hi, h_fi, h_co)
     h_first = head_nodes.first.copy()
     h_count = head_nodes.count.copy()
@@ -360,7 +359,7 @@ def top_tree(pool, promoted: np.ndarray, opts):
     link_top_leaves(h_first, h_count, orders[0], promoted, pool.first, pool.count, link)
     from ..layouts.binary import NodePool
 
-    return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced, sum(searched)
+    return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced, searched
 
 
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,

@@ -782,24 +782,29 @@ class _Ledger:
         self.now -= int(nbytes)
 
 
-def _segments(seg: np.ndarray):
-    """``(segment, rows)`` for every segment that a level's groups (``seg``, their segments) lie
-    in; ``rows`` is None when there is one (then the level's arrays are passed as they are)."""
+def _segments(level: np.ndarray, ranges: np.ndarray, level_cb: np.ndarray):
+    """``(segment, rows, ranges, centroid bounds)`` for every segment that a level's groups lie in:
+    their rows of the level and those rows of ``ranges`` and ``level_cb``; ``rows`` is None when
+    there is one segment (then the level's arrays themselves are passed)."""
+    seg = level[:, 0]
     s0 = int(seg[0])
     if (seg == s0).all():
-        return [(s0, None)]
-    return [(int(s), np.flatnonzero(seg == s)) for s in np.unique(seg)]
+        return [(s0, None, ranges, level_cb)]
+    out = []
+    for s in np.unique(seg):
+        idx = np.flatnonzero(seg == s)
+        out.append((int(s), idx, np.ascontiguousarray(ranges[idx]), np.ascontiguousarray(level_cb[idx])))
+    return out
 
 
 @kernel
-def plan_level(groups, dec, total, cap_total, growth, out_b, out_cap, counts):
+def plan_level(groups, dec, total, cap_total, growth, out_b, out_cap):
     """Between a level's decisions and their execution, for its groups ``(b, n, cap)``: the hard
     cap (splits in group order while the total of references stays within ``cap_total``, the rest
-    become KEEP in ``dec``), the counts of splits, keeps, huge straddlers kept and one-piece
-    shrinks added to ``counts``, and for every split whose slice is too small for it the rows
-    of its right set in the new segment (``out_b`` their start there, -1 for the other groups;
+    become KEEP in ``dec``), and for every split whose slice is too small for it the rows of its
+    right set in the new segment (``out_b`` their start there, -1 for the other groups;
     ``out_cap`` the room, the right set plus ``growth``). Returns ``(total, rows of the new
-    segment)``."""
+    segment, splits, keeps, huge straddlers kept, one-piece shrinks)``."""
     n_g = groups.shape[0]
     extra = 0
     for g in range(n_g):
@@ -815,15 +820,15 @@ def plan_level(groups, dec, total, cap_total, growth, out_b, out_cap, counts):
                     dec[g, D_ACTION] = KEEP
                 else:
                     total += x
-    rows = 0
+    rows = n_split = n_keep = n_huge = n_shrunk = 0
     for g in range(n_g):
         a = int(dec[g, D_ACTION])
         out_b[g] = -1
         out_cap[g] = 0
         if a == SPLIT:
-            counts[0] += 1
-            counts[2] += int(dec[g, D_HUGE])
-            counts[3] += int(dec[g, D_SHRUNK])
+            n_split += 1
+            n_huge += int(dec[g, D_HUGE])
+            n_shrunk += int(dec[g, D_SHRUNK])
             if groups[g, 1] + int(dec[g, D_EXTRA]) > groups[g, 2]:
                 need = int(dec[g, D_RIGHT])
                 room = max(need, int(np.ceil(need * (1.0 + growth))))
@@ -831,8 +836,8 @@ def plan_level(groups, dec, total, cap_total, growth, out_b, out_cap, counts):
                 out_cap[g] = room
                 rows += room
         elif a == KEEP:
-            counts[1] += 1
-    return total, rows
+            n_keep += 1
+    return total, rows, n_split, n_keep, n_huge, n_shrunk
 
 
 @kernel
@@ -916,16 +921,18 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         dec = np.zeros((n_g, N_PASS), np.float64)
         side = np.empty((n_g, 4, 6), np.float32) if fused else None
         ranges = np.ascontiguousarray(level[:, 1:4])
-        parts = _segments(level[:, 0])
-        scratch = dec.nbytes + (side.nbytes if fused else 0) + ranges.nbytes + 2 * 8 * n_g + 2 * n_g * (24 + 24)
-        ledger.alloc(scratch)  # with out_b, out_cap, children and children_cb below
+        out_b = np.empty(n_g, np.int64)
+        out_cap = np.empty(n_g, np.int64)
+        children = np.zeros((2 * n_g, 3), np.int64)
+        children_cb = np.empty((2 * n_g, 6), np.float32)
+        scratch = sum(a.nbytes for a in (dec, ranges, out_b, out_cap, children, children_cb)) + (side.nbytes if fused else 0)
+        ledger.alloc(scratch)
+        parts = _segments(level, ranges, level_cb)
         # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
-        for s, idx in parts:
+        for s, idx, part_r, part_cb in parts:
             lo, hi, fc, fl = segs[s]
             whole = idx is None
-            args = (lo, hi, fc, vertices, faces, ranges if whole else np.ascontiguousarray(ranges[idx]),
-                    level_cb if whole else np.ascontiguousarray(level_cb[idx]), t_max, mode_i, float(huge),
-                    bool(shrink))
+            args = (lo, hi, fc, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink))
             if fused:
                 if whole:
                     pass_level(*args, fl, dec, side)
@@ -951,14 +958,12 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             else:
                 dec[idx, :N_DEC] = sub
         # 2. the reference cap, the counts and the room of the right sets that need a new segment
-        out_b = np.empty(n_g, np.int64)
-        out_cap = np.empty(n_g, np.int64)
-        counts = np.zeros(4, np.int64)
-        total, seg_rows = plan_level(ranges, dec, total, cap_total, float(growth), out_b, out_cap, counts)
-        n_split += int(counts[0])
-        n_keep += int(counts[1])
-        n_huge += int(counts[2])
-        n_shrunk += int(counts[3])
+        total, seg_rows, k_split, k_keep, k_huge, k_shrunk = plan_level(ranges, dec, total, cap_total,
+                                                                         float(growth), out_b, out_cap)
+        n_split += k_split
+        n_keep += k_keep
+        n_huge += k_huge
+        n_shrunk += k_shrunk
         new_seg = -1
         if seg_rows > 0:
             growths += 1
@@ -966,25 +971,23 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             grown_rows += int(seg_rows)
             new_seg = len(segs) - 1
         # 3. carry the decisions out (FINAL groups are skipped by the kernels)
-        children = np.zeros((2 * n_g, 3), np.int64)
-        children_cb = np.empty((2 * n_g, 6), np.float32)
         d_lower, d_upper, d_face, _ = segs[new_seg] if new_seg >= 0 else segs[0]
-        for s, idx in parts:
+        for s, idx, part_r, _ in parts:
             lo, hi, fc, fl = segs[s]
             whole = idx is None
             if whole:
-                sub_r, sub_dec, sub_b, sub_cap, sub_c, sub_cb = ranges, dec, out_b, out_cap, children, children_cb
+                sub_dec, sub_b, sub_cap, sub_c, sub_cb = dec, out_b, out_cap, children, children_cb
             else:
-                sub_r, sub_dec = np.ascontiguousarray(ranges[idx]), np.ascontiguousarray(dec[idx])
+                sub_dec = np.ascontiguousarray(dec[idx])
                 sub_b, sub_cap = out_b[idx], out_cap[idx]
                 sub_c = np.zeros((2 * idx.size, 3), np.int64)
                 sub_cb = np.empty((2 * idx.size, 6), np.float32)
             if fused:
-                finish_level(lo, hi, fc, vertices, faces, sub_r, sub_dec, sub_b, sub_cap, fl,
+                finish_level(lo, hi, fc, vertices, faces, part_r, sub_dec, sub_b, sub_cap, fl,
                              side if whole else np.ascontiguousarray(side[idx]), d_lower, d_upper, d_face, sub_c,
                              sub_cb)
             else:
-                apply_level(lo, hi, fc, vertices, faces, sub_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
+                apply_level(lo, hi, fc, vertices, faces, part_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
                             sub_cap, fl, d_lower, d_upper, d_face, sub_c, sub_cb)
             if not whole:
                 children[2 * idx] = sub_c[0::2]
@@ -998,7 +1001,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         ledger.free(old + scratch)
         final_groups.append(done)
     # gather the groups into one compact array: in place in the first segment when they fit
-    groups = np.concatenate(final_groups) if final_groups else np.zeros((0, 3), np.int64)
+    groups = np.concatenate(final_groups)  # every level appends its final groups, the first too
     groups = groups[np.lexsort((groups[:, 1], groups[:, 0]))]  # by segment, then position
     sizes = groups[:, 2]
     r_total = int(sizes.sum())

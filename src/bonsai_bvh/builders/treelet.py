@@ -373,23 +373,20 @@ def relayout(lo, hi, left, right, is_leaf, leaf_first, root):
     return lower, upper, first, count
 
 
-def optimize(nodes, size: int = 7, passes: int = 2, memo: bool = True, searched: list | None = None,
-             most: int | None = None):
+def optimize(nodes, size: int = 7, passes: int = 2, memo: bool = True, most: int | None = None):
     """Treelet-optimise binary ``nodes`` (``(lower, upper, first, count)``, root 0, leaves of one
-    reference each); returns new nodes of the same form and the number of treelets replaced.
-    ``memo=False`` searches every treelet of every pass (the reference of the skip in
-    :func:`restructure`; the same trees); the number of searches run is appended to ``searched``
-    when it is given; ``most``: see :func:`restructure`."""
+    reference each); returns new nodes of the same form, the number of treelets replaced and the
+    number of treelet searches run. ``memo=False`` searches every treelet of every pass (the
+    reference of the skip in :func:`restructure`; the same trees); ``most``: see
+    :func:`restructure`."""
     lower, upper, first, count = nodes
     n = count.shape[0]
     if n < 5:
-        return nodes, 0
+        return nodes, 0, 0
     lo = lower.copy()
     hi = upper.copy()
     is_leaf = count > 0
     left = np.where(is_leaf, -1, first).astype(np.int64)
     right = np.where(is_leaf, -1, first + 1).astype(np.int64)
-    replaced, n_searched = restructure(lo, hi, left, right, is_leaf, 0, int(size), int(passes), bool(memo), most)
-    if searched is not None:
-        searched.append(int(n_searched))
-    return relayout(lo, hi, left, right, is_leaf, first.astype(np.int32), 0), int(replaced)
+    replaced, searched = restructure(lo, hi, left, right, is_leaf, 0, int(size), int(passes), bool(memo), most)
+    return relayout(lo, hi, left, right, is_leaf, first.astype(np.int32), 0), int(replaced), int(searched)
