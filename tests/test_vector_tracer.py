@@ -158,6 +158,68 @@ def test_packets_give_the_single_ray_hits(method):
     np.testing.assert_array_equal(bvh.intersect(o, d, packets=True, width=8).face, ref[1])
 
 
+def _packet_targets():
+    """A height field on the integer grid (integer heights) and runs of 32 rays aimed exactly at
+    points of it, eighths of a cell apart: along the cells' edges (vertices every 8th ray), along
+    their shared diagonals, and across their interiors; every ray of a run has one direction, so
+    each run is a coherent packet whose groups of 8 mostly meet the same leaves (the packets'
+    group leaf test; a vertex or an edge point gives an edge function exactly 0)."""
+    n = 12
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    z = ((i * 7 + j * 3) % 3).astype(np.float32)
+    v = np.stack([i, j, z], -1).reshape(-1, 3).astype(np.float32)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]).astype(np.int32)
+
+    def height(x, y):  # the surface at (x, y), exact for eighths along edges and diagonals
+        x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+        fx, fy = x - x0, y - y0
+        za, zb, zc, zd = z[x0, y0], z[x0 + 1, y0], z[x0 + 1, y0 + 1], z[x0, y0 + 1]
+        lower = fx >= fy  # triangle (a, b, c) below the diagonal, (a, c, d) above
+        return np.where(lower, za + (zb - za) * fx + (zc - zb) * fy, za + (zc - zd) * fx + (zd - za) * fy)
+
+    k = np.arange(32) / 8.0
+    pts = []
+    for row in range(1, n - 5, 3):
+        pts.append(np.stack([row + k, np.full(32, row), np.zeros(32)], -1))  # along an edge line
+        pts.append(np.stack([row + k, row + k, np.zeros(32)], -1))  # along the diagonals
+        pts.append(np.stack([row + k, np.full(32, row + 0.5), np.zeros(32)], -1))  # across cells
+    pts = np.concatenate(pts)
+    pts[:, 2] = height(pts[:, 0], pts[:, 1])
+    return v, f, pts.astype(np.float32)
+
+
+@pytest.mark.parametrize("method", ["binned", "bonsais", "sbvh"])
+def test_packets_through_vertices_edges_and_mixed_axes(method):
+    """Packets whose rays pass exactly through vertices and edges (the group leaf test hands those
+    lanes to the float64 test, as the single-ray test does), bounded exactly at their hits
+    (``t_max = t``, ``t_min = t``: closed intervals), and runs whose rays alternate between two
+    dominant axes within one group of 8 (the rays then test leaves one by one): the single-ray
+    hits bit for bit, and the brute-force faces."""
+    v, f, pts = _packet_targets()
+    bvh = bonsai_bvh.build(v, f, method=method)
+    d1 = np.array([0.125, 0.0625, -1.0], np.float32)
+    o1 = pts - np.float32(10.0) * d1  # exact: each ray reaches its point at t = 10
+    # dominant axis z or x, alternating ray by ray (|dx| = 1 +- 2^-8 against |dz| = 1)
+    s = np.where(np.arange(len(pts)) % 2 == 0, 1, -1).astype(np.float32)
+    d2 = np.stack([np.float32(1.0) + s * np.float32(2.0 ** -8), np.full(len(pts), 0.0625, np.float32),
+                   np.full(len(pts), -1.0, np.float32)], -1).astype(np.float32)
+    o2 = (pts - np.float32(4.0) * d2).astype(np.float32)
+    for o, d in ((o1, np.broadcast_to(d1, o1.shape).copy()), (o2, d2)):
+        assert all(_coherent(d, b, b + 32) for b in range(0, len(d), 32))
+        a = bvh.intersect(o, d, width=8, packets=False)
+        assert (a.face >= 0).all()
+        ref = brute_force_closest(v, f, o, d)
+        np.testing.assert_array_equal(a.face, ref[1])
+        for kw in ({}, {"t_max": a.t}, {"t_min": a.t}, {"t_max": np.nextafter(a.t, np.float32(0))}):
+            x = bvh.intersect(o, d, width=8, packets=False, **kw)
+            y = bvh.intersect(o, d, width=8, packets=True, **kw)
+            for p, q, name in zip((x.t, x.face, x.u, x.v), (y.t, y.face, y.u, y.v), "t face u v".split()):
+                np.testing.assert_array_equal(q, p, err_msg=f"{name} {kw.keys()}")
+        assert (bvh.intersect(o, d, width=8, packets=True, t_max=a.t).face == a.face).all()
+
+
 def test_packets_that_do_not_pay_go_ray_by_ray():
     """A fine sphere seen whole from afar: each ray of a run of 32 takes its own path, so packets
     there enter boxes few of their rays need (``active < MIN_SHARED * entries``) and the packets

@@ -7,22 +7,35 @@ The packet descends the tree as one: a node's ``W`` children are tested against 
 axis) in one vector pass, the entry of a child being the smallest product over the interval
 corners and the exit the largest. Rounding is monotone, so these bounds enclose the entry and
 exit every ray of the packet computes for itself in the single-ray tracer: a child that any ray
-enters is entered by the packet, and culling is conservative. At a leaf, the rays test the leaf's
-box themselves, eight at a time in the lanes of one vector (the single-ray slab formula, lane by
-lane), and those that enter it run the single-ray leaf test (``vector.leaf_closest``). Each ray
-keeps its own interval and best hit; the packet culls an entry only when it lies beyond every
-ray's best hit. The hits are therefore those of the single-ray tracer, bit for bit.
+enters is entered by the packet, and culling is conservative. Each entry's box is then tested by
+the rays themselves, eight at a time in the lanes of one vector (the single-ray slab formula,
+lane by lane), but only by the rays that entered its parent's box: a ray outside a box is outside
+every box within it, as the single-ray tracer reaches a child only through its parent (the
+stack keeps each entry's parent's rays as a bit mask). Each ray keeps its own interval and best
+hit; the packet culls an entry only when it lies beyond every ray's best hit.
+
+At a leaf, the rays that entered it test its triangles. A group of 8 rays that share one
+permutation of the watertight test (dominant axis ``kz`` and ``kx, ky``) tests one triangle at a
+time with the rays in the lanes (:func:`leaf_group8`): each lane performs, operation for
+operation, what the single-ray block test performs for that ray in that triangle's lane, and
+hands the same lanes to the same float64 test; a group of mixed permutations, or one with too
+few active rays for the leaf's triangles (``2 cnt > 3 active blocks``), tests ray by ray with
+``vector.leaf_closest``. The hits are therefore those of the single-ray tracer, bit for bit.
 
 An incoherent packet is traced ray by ray (``vector.closest_one``), and so are the ``RETRY``
 packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
 average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
-packets. Measured interleaved against embreex (bonsais, width 8, 2 threads, 512 x 512 primary
-rays of ``bench.suite.make_rays``), packets / single rays: Crytek Sponza 1.59-1.73 / 1.27, White
-Room 0.90 / 0.89, Stanford Bunny 0.88 / 0.96, Dragon 0.74 / 0.80, where without the rule the
-Bunny and the Dragon gave 0.82 and 0.54 (each ray of a row of pixels takes its own path through
-fine geometry: 1.4 single-ray node visits per packet entry on the Dragon, 15 on Crytek Sponza).
-Tracing a packet's last few rays on their own from the node where they are left (Embree's hybrid
-switch, at 4 or 8 rays) was slower on all four. Packets stay off by default.
+packets. Measured (bonsais, width 8, 2 threads, the 4 views of 512 x 512 primary rays of
+``bench.suite.make_rays``, alternated rounds, packets / single rays of the same tree): with the
+group leaf test and the parent's rays, against the per-ray leaves before, Crytek Sponza 1.07 ->
+1.40-1.53, Conference 0.89 -> 1.02-1.24, Breakfast Room 0.75 -> 1.00-1.05, White Room 0.91 ->
+1.03, the Bunny 0.82 -> 0.87 and the Dragon 0.83 -> 0.85 (each ray of a row of pixels takes its
+own path through fine geometry: 1.7 rays per packet entry on the Dragon, 25 on Crytek Sponza).
+Before the group test, on Breakfast Room, 59 % of a packet's time went to its leaves (22 rays
+per leaf, in 3 groups, 3.5 triangles). Tracing a packet's last few rays on their own from the
+node where they are left (Embree's hybrid switch, at 4 or 8 rays) was slower on all four scenes
+tried; packets of 16 or 64 rays, ``MIN_SHARED`` 2 or 4 and ``RETRY`` 2 were no faster than 32,
+8 and 8. Packets stay off by default: they lose to single rays on fine geometry.
 """
 
 from __future__ import annotations
@@ -32,10 +45,12 @@ from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
-from ..kernels.simd import (ctz, le_mask, load8f, splat8f, store8f, vmax, vmin, vmul, vsub)
-from .triangle import F0, pick, ray_setup
+from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load8f, lt_mask, popcount, splat8f, store8f,
+                            vabs, vadd, vdiv, vget, vmax, vmin, vmul, vselect, vsub)
+from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup
 from . import vector
-from .vector import DOWN, F32_INF, UP, closest_one, leaf_closest, leaf_rows, near_far, order_children, ray_scratch
+from .vector import (DOWN, F32_INF, UP, closest_one, lane_scalar, leaf_closest, leaf_rows, near_far, order_children,
+                     ray_scratch)
 from .wide import MARGIN, store_hit, widen
 
 PACKET = 32
@@ -49,6 +64,13 @@ RETRY = 8
 SPREAD = np.float32(0.12)
 """A packet is coherent when, per axis, its unit directions differ by at most this much (about
 7 degrees): wider packets enter too many boxes that few of their rays need."""
+LANES = 64
+"""Lanes of each row of the packet's SoA scratch (``PACKET`` rounded up to a multiple of 8 fits)."""
+R_TMIN, R_CULL, R_OKX, R_SX, R_TMAX = 6, 7, 8, 11, 14
+"""Rows of the packet's SoA scratch: origin x, y, z (0-2), inverse direction (3-5), ``t_min`` (6),
+the cull distance (7: the widened best hit, or the widened ``t_max``), the origin's permuted
+coordinates ``kx, ky, kz`` (8-10), the shear ``sx, sy, sz`` (11-13) and ``t_max`` (14)."""
+N_ROWS = 15
 
 
 @inline
@@ -117,19 +139,19 @@ def packet_node_test8(nodes, base, o_near, o_far, pb, t_lo, t_hi, dist):
 def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_rays):
     """Bit mask of the rays ``8 g .. 8 g + 7`` (of ``n_rays``) that enter child ``slot`` of record
     ``node`` within their own ``[t_min, cull]``: the single-ray slab test, one ray per lane.
-    ``rays`` is the packet's SoA scratch (rows ox, oy, oz, ix, iy, iz, t_min, cull)."""
+    ``rays`` is the packet's SoA scratch (rows ``R_*``)."""
     k = 8 * g
-    t0 = load8f(rays, 6 * 64 + k)
+    t0 = load8f(rays, R_TMIN * LANES + k)
     t1 = splat8f(F32_INF)
     for a in range(3):
         near = splat8f(nodes[node, o_near_row[a] + slot])
         far = splat8f(nodes[node, o_far_row[a] + slot])
-        o = load8f(rays, a * 64 + k)
-        inv = load8f(rays, (3 + a) * 64 + k)
+        o = load8f(rays, a * LANES + k)
+        inv = load8f(rays, (3 + a) * LANES + k)
         t0 = vmax(vmul(vsub(near, o), inv), t0)
         t1 = vmin(vmul(vsub(far, o), inv), t1)
     t1 = vmax(vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))  # widened: x UP above 0, x DOWN below
-    t1 = vmin(t1, load8f(rays, 7 * 64 + k))
+    t1 = vmin(t1, load8f(rays, R_CULL * LANES + k))
     m = le_mask(t0, t1)
     left = n_rays - k
     if left < 8:
@@ -137,16 +159,119 @@ def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_
     return m
 
 
+@inline
+def _hmax8(x):
+    """The largest lane of ``x`` (no NaN)."""
+    a = max(vget(x, 0), vget(x, 1))
+    b = max(vget(x, 2), vget(x, 3))
+    c = max(vget(x, 4), vget(x, 5))
+    d = max(vget(x, 6), vget(x, 7))
+    return max(max(a, b), max(c, d))
+
+
+@inline
+def _take_hit(j, i, t, f, u, v, best, out_face, out_u, out_v, rays):
+    """Ray ``j`` of the packet (ray ``i``) found ``(t, f, u, v)``: kept when it beats the ray's best
+    hit, smaller ``t`` first, then the smaller face id (``vector.leaf_closest``'s rule)."""
+    bf = out_face[i]
+    if t < best[j] or bf < 0 or (t == best[j] and f < bf):
+        best[j] = t
+        out_face[i] = f
+        out_u[i] = u
+        out_v[i] = v
+        rays[R_CULL * LANES + j] = widen(t, MARGIN)
+
+
+@inline
+def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky, kz, best, out_face, out_u, out_v):
+    """The leaf of ``cnt`` triangles from block ``first`` against the rays of group ``g`` (rays
+    ``8 g .. 8 g + 7`` of the packet starting at ray ``b``) whose bit is set in ``m``, one triangle
+    at a time with the rays in the lanes. Every ray of the group has the permutation ``kx, ky, kz``
+    (``rk`` its rows, ``vector.leaf_rows``): then each lane computes, operation for operation, what
+    ``vector.block_edges`` and ``block_depth`` compute in that triangle's lane for that ray alone,
+    so the hits are the single-ray ones bit for bit; lanes that float32 cannot decide go to
+    ``vector.lane_scalar`` as there. The rays' best hits (and cull rows) are updated."""
+    k = 8 * g
+    ox8 = load8f(rays, R_OKX * LANES + k)
+    oy8 = load8f(rays, (R_OKX + 1) * LANES + k)
+    oz8 = load8f(rays, (R_OKX + 2) * LANES + k)
+    sx8 = load8f(rays, R_SX * LANES + k)
+    sy8 = load8f(rays, (R_SX + 1) * LANES + k)
+    sz8 = load8f(rays, (R_SX + 2) * LANES + k)
+    lo8 = load8f(rays, R_TMIN * LANES + k)
+    hi8 = load8f(rays, R_TMAX * LANES + k)
+    zero8 = splat8f(F0)
+    bints = blocks.view(np.int32)
+    for blk in range(first, first + (cnt + 3) // 4):
+        for lane in range(min(4, cnt - 4 * (blk - first))):
+            akx = vsub(splat8f(blocks[blk, rk[0] + lane]), ox8)
+            aky = vsub(splat8f(blocks[blk, rk[1] + lane]), oy8)
+            akz = vsub(splat8f(blocks[blk, rk[2] + lane]), oz8)
+            bkx = vsub(splat8f(blocks[blk, rk[3] + lane]), ox8)
+            bky = vsub(splat8f(blocks[blk, rk[4] + lane]), oy8)
+            bkz = vsub(splat8f(blocks[blk, rk[5] + lane]), oz8)
+            ckx = vsub(splat8f(blocks[blk, rk[6] + lane]), ox8)
+            cky = vsub(splat8f(blocks[blk, rk[7] + lane]), oy8)
+            ckz = vsub(splat8f(blocks[blk, rk[8] + lane]), oz8)
+            a_x = vsub(akx, vmul(sx8, akz))
+            a_y = vsub(aky, vmul(sy8, akz))
+            b_x = vsub(bkx, vmul(sx8, bkz))
+            b_y = vsub(bky, vmul(sy8, bkz))
+            c_x = vsub(ckx, vmul(sx8, ckz))
+            c_y = vsub(cky, vmul(sy8, ckz))
+            u = vsub(vmul(c_x, b_y), vmul(c_y, b_x))
+            v = vsub(vmul(a_x, c_y), vmul(a_y, c_x))
+            w = vsub(vmul(b_x, a_y), vmul(b_y, a_x))
+            zero = (eq_mask(u, zero8) | eq_mask(v, zero8) | eq_mask(w, zero8)) & m
+            neg = lt_mask(u, zero8) | lt_mask(v, zero8) | lt_mask(w, zero8)
+            pos = gt_mask(u, zero8) | gt_mask(v, zero8) | gt_mask(w, zero8)
+            inside = m & ~zero & ~(neg & pos)
+            if (zero | inside) == 0:  # no ray within or on the triangle's edges
+                continue
+            za = vmul(sz8, akz)
+            zb = vmul(sz8, bkz)
+            zc = vmul(sz8, ckz)
+            det = vadd(vadd(u, v), w)
+            rcp = vdiv(splat8f(F1), det)
+            t = vmul(vadd(vadd(vmul(u, za), vmul(v, zb)), vmul(w, zc)), rcp)
+            at = vabs(t)
+            near = le_mask(at, vmul(splat8f(NEAR_ZERO), vadd(vadd(vabs(za), vabs(zb)), vabs(zc))))
+            finite = lt_mask(at, splat8f(F32_INF))
+            special = zero | (inside & (near | ~finite))
+            ok = inside & ~special & ge_mask(t, lo8) & le_mask(t, hi8)
+            f = bints[blk, 36 + lane]
+            while special != 0:
+                q = ctz(special)
+                special &= special - 1
+                j = k + q
+                i = b + j
+                h, ts, us, vs = lane_scalar(blocks, blk, lane, org[i, 0], org[i, 1], org[i, 2], kx, ky, kz,
+                                            rays[R_SX * LANES + j], rays[(R_SX + 1) * LANES + j],
+                                            rays[(R_SX + 2) * LANES + j], t_min[i], t_max[i])
+                if h:
+                    _take_hit(j, i, ts, f, us, vs, best, out_face, out_u, out_v, rays)
+            if ok != 0:
+                uu = vmul(v, rcp)
+                vv = vmul(w, rcp)
+                while ok != 0:
+                    q = ctz(ok)
+                    ok &= ok - 1
+                    _take_hit(k + q, b + k + q, vget(t, q), f, vget(uu, q), vget(vv, q), best, out_face, out_u,
+                              out_v, rays)
+
+
 @kernel
 def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face, out_u, out_v,
-                   st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rset, rkk, act):
+                   st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
+                   act, st_act):
     """Trace rays ``[b, e)`` (coherent, at most ``PACKET``) as one packet; writes their hits.
     Returns ``(entries, active)``: the entries the packet visited and, summed over them, the
     rays that entered each (their ratio over ``e - b`` is the packet's use of its lanes)."""
     n_rays = e - b
+    n_groups = (n_rays + 7) // 8
     stride = nodes.shape[1]
     ints = nodes.view(np.int32)
-    # the packet's rays in SoA scratch (rows ox, oy, oz, ix, iy, iz, t_min, cull) and its bounds
+    # the packet's rays in SoA scratch (rows R_*) and its bounds
     for a in range(3):
         pb[4 * a] = np.float32(np.inf)
         pb[4 * a + 1] = np.float32(-np.inf)
@@ -159,20 +284,21 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         o3 = (org[i, 0], org[i, 1], org[i, 2])
         i3 = (ix, iy, iz)
         for a in range(3):
-            rays[a * 64 + j] = o3[a]
-            rays[(3 + a) * 64 + j] = i3[a]
+            rays[a * LANES + j] = o3[a]
+            rays[(3 + a) * LANES + j] = i3[a]
             pb[4 * a] = min(pb[4 * a], o3[a])
             pb[4 * a + 1] = max(pb[4 * a + 1], o3[a])
             pb[4 * a + 2] = min(pb[4 * a + 2], i3[a])
             pb[4 * a + 3] = max(pb[4 * a + 3], i3[a])
-        rays[6 * 64 + j] = t_min[i]
-        rays[7 * 64 + j] = widen(t_max[i], MARGIN)
-        rset[j, 0] = sx
-        rset[j, 1] = sy
-        rset[j, 2] = sz
-        rset[j, 3] = pick(o3[0], o3[1], o3[2], kx)
-        rset[j, 4] = pick(o3[0], o3[1], o3[2], ky)
-        rset[j, 5] = pick(o3[0], o3[1], o3[2], kz)
+        rays[R_TMIN * LANES + j] = t_min[i]
+        rays[R_CULL * LANES + j] = widen(t_max[i], MARGIN)
+        rays[R_TMAX * LANES + j] = t_max[i]
+        rays[R_SX * LANES + j] = sx
+        rays[(R_SX + 1) * LANES + j] = sy
+        rays[(R_SX + 2) * LANES + j] = sz
+        rays[R_OKX * LANES + j] = pick(o3[0], o3[1], o3[2], kx)
+        rays[(R_OKX + 1) * LANES + j] = pick(o3[0], o3[1], o3[2], ky)
+        rays[(R_OKX + 2) * LANES + j] = pick(o3[0], o3[1], o3[2], kz)
         rkk[j, 0] = kx
         rkk[j, 1] = ky
         rkk[j, 2] = kz
@@ -182,18 +308,32 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         out_t[i] = np.float32(np.inf)
         out_u[i] = F0
         out_v[i] = F0
-    for j in range(n_rays, 64):  # lanes past the packet: an empty interval
-        for a in range(8):
-            rays[a * 64 + j] = np.float32(0.0)
-        rays[6 * 64 + j] = np.float32(np.inf)
-        rays[7 * 64 + j] = np.float32(-np.inf)
+    for j in range(n_rays, 8 * n_groups):  # lanes past the packet in its last group: an empty interval
+        for a in range(N_ROWS):
+            rays[a * LANES + j] = np.float32(0.0)
+        rays[R_TMIN * LANES + j] = np.float32(np.inf)
+        rays[R_CULL * LANES + j] = np.float32(-np.inf)
+        rays[R_TMAX * LANES + j] = np.float32(-np.inf)
+    # a group whose rays share one permutation tests leaves with its rays in the lanes: the
+    # permutation's leaf rows, or grk[g, 0] = -1 (the group's rays test leaves one by one)
+    for g in range(n_groups):
+        j0 = 8 * g
+        same = True
+        for j in range(j0 + 1, min(n_rays, j0 + 8)):
+            if rkk[j, 0] != rkk[j0, 0] or rkk[j, 1] != rkk[j0, 1] or rkk[j, 2] != rkk[j0, 2]:
+                same = False
+        if same:
+            leaf_rows(rkk[j0, 0], rkk[j0, 1], rkk[j0, 2], rk)
+            for r in range(9):
+                grk[g, r] = rk[r]
+        else:
+            grk[g, 0] = -1
     # the direction signs are the same for every ray: the near / far rows of the first serve all
     ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dirs[b, 0], dirs[b, 1], dirs[b, 2])
     o_near[0], o_near[1], o_near[2], o_far[0], o_far[1], o_far[2] = near_far(width, ix, iy, iz)
-    n_groups = (n_rays + 7) // 8
     cull = np.float32(-np.inf)
     for j in range(n_rays):
-        cull = max(cull, rays[7 * 64 + j])
+        cull = max(cull, rays[R_CULL * LANES + j])
     cur = 0
     cnt = 0
     sp = 0
@@ -201,24 +341,27 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
     active = 0
     if lo_t > cull:
         return entries, active
-    slot = -1  # the root: every ray active
+    slot = -1  # the root
+    # the entry's parent's active rays, bit j for ray j: a ray outside a box is outside the boxes
+    # within it (the slab test is monotone in the bounds, and the rays' cull rows only shrink), so
+    # only those rays are tested, as the single-ray tracer reaches a child through its parent only
+    pact = (np.int64(1) << n_rays) - 1 if n_rays < 64 else np.int64(-1)
+    ninf8 = splat8f(np.float32(-np.inf))
     while True:
         # the rays that enter this entry's box, each within its own interval and best hit
         n_act = 0
-        t_hi = np.float32(-np.inf)
+        cur_act = np.int64(0)
+        hi8 = ninf8
         for g in range(n_groups):
-            if slot < 0:
-                left = n_rays - 8 * g
-                m = np.int64(255) if left >= 8 else (np.int64(1) << left) - 1
-            else:
-                m = rays_enter_box8(nodes, slot // 8, slot % 8, width, o_near, o_far, rays, g, n_rays)
+            m = (pact >> (8 * g)) & 255
+            if slot >= 0 and m != 0:
+                m &= rays_enter_box8(nodes, slot // 8, slot % 8, width, o_near, o_far, rays, g, n_rays)
             act[g] = m
-            mm = m
-            while mm != 0:
-                j = 8 * g + ctz(mm)
-                mm &= mm - 1
-                n_act += 1
-                t_hi = max(t_hi, rays[7 * 64 + j])
+            if m != 0:
+                cur_act |= m << (8 * g)
+                n_act += popcount(m)
+                hi8 = vmax(hi8, vselect(m, load8f(rays, R_CULL * LANES + 8 * g), ninf8))
+        t_hi = _hmax8(hi8)
         entries += 1
         active += n_act
         if n_act == 0:
@@ -232,35 +375,47 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
                     st_cnt[sp] = hn[j]
                     st_slot[sp] = hs[j]
                     st_t[sp] = hd[j]
+                    st_act[sp] = cur_act
                     sp += 1
                 cur = hc[0]
                 cnt = hn[0]
                 slot = hs[0]
+                pact = cur_act
                 continue
         else:
-            # a leaf: the active rays test its triangles
+            # a leaf: the active rays test its triangles, a group at a time where its rays share
+            # one permutation, else one by one
             for g in range(n_groups):
                 m = act[g]
+                if m == 0:
+                    continue
+                if grk[g, 0] >= 0 and 2 * cnt <= 3 * popcount(m) * ((cnt + 3) // 4):
+                    j0 = 8 * g
+                    leaf_group8(blocks, cur, cnt, grk[g], rays, g, m, b, org, t_min, t_max, rkk[j0, 0], rkk[j0, 1],
+                                rkk[j0, 2], best, out_face, out_u, out_v)
+                    continue
                 while m != 0:
                     j = 8 * g + ctz(m)
                     m &= m - 1
                     i = b + j
                     kx1, ky1, kz1 = rkk[j, 0], rkk[j, 1], rkk[j, 2]
                     leaf_rows(kx1, ky1, kz1, rk)
-                    bt, bf, bu, bv = leaf_closest(blocks, cur, cnt, rk, org[i, 0], org[i, 1], org[i, 2], rset[j, 3],
-                                                  rset[j, 4], rset[j, 5], kx1, ky1, kz1, rset[j, 0], rset[j, 1],
-                                                  rset[j, 2], t_min[i], t_max[i], best[j], out_face[i], out_u[i],
-                                                  out_v[i])
+                    bt, bf, bu, bv = leaf_closest(blocks, cur, cnt, rk, org[i, 0], org[i, 1], org[i, 2],
+                                                  rays[R_OKX * LANES + j], rays[(R_OKX + 1) * LANES + j],
+                                                  rays[(R_OKX + 2) * LANES + j], kx1, ky1, kz1,
+                                                  rays[R_SX * LANES + j], rays[(R_SX + 1) * LANES + j],
+                                                  rays[(R_SX + 2) * LANES + j], t_min[i], t_max[i], best[j],
+                                                  out_face[i], out_u[i], out_v[i])
                     if bf >= 0:
                         best[j] = bt
                         out_face[i] = bf
                         out_u[i] = bu
                         out_v[i] = bv
-                        rays[7 * 64 + j] = widen(bt, MARGIN)
-            new_cull = np.float32(-np.inf)
-            for j in range(n_rays):
-                new_cull = max(new_cull, rays[7 * 64 + j])
-            cull = new_cull
+                        rays[R_CULL * LANES + j] = widen(bt, MARGIN)
+            c8 = ninf8
+            for g in range(n_groups):
+                c8 = vmax(c8, load8f(rays, R_CULL * LANES + 8 * g))  # padding lanes hold -inf
+            cull = _hmax8(c8)
         found = False
         while sp > 0:
             sp -= 1
@@ -272,6 +427,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         cur = st_node[sp]
         cnt = st_cnt[sp]
         slot = st_slot[sp]
+        pact = st_act[sp]
     for j in range(n_rays):
         i = b + j
         if out_face[i] >= 0:
@@ -282,12 +438,14 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
 @inline
 def packet_scratch(n_stack):
     """What ``closest_packet`` needs beyond ``vector.ray_scratch``: the stack's slot ids, the near /
-    far row offsets (3 each), the packet's rays in SoA (8 rows of 64), its bounds (12), the rays'
-    best ``t`` (64), their triangle-test setup (64 x 6 floats, 64 x 3 ints) and the active masks
-    of its groups of 8 (8)."""
-    return (np.empty(n_stack, np.int32), np.empty(3, np.int64), np.empty(3, np.int64), np.empty(8 * 64, np.float32),
-            np.empty(12, np.float32), np.empty(64, np.float32), np.empty((64, 6), np.float32),
-            np.empty((64, 3), np.int64), np.empty(8, np.int64))
+    far row offsets (3 each), the packet's rays in SoA (``N_ROWS`` rows of ``LANES``), its bounds
+    (12), the rays' best ``t`` (``LANES``), their permutations ``kx, ky, kz`` (``LANES`` x 3), the
+    leaf rows of each group of 8 (8 x 9), the active masks of the groups (8) and the stack's
+    entries' active rays (bit masks)."""
+    return (np.empty(n_stack, np.int32), np.empty(3, np.int64), np.empty(3, np.int64),
+            np.empty(N_ROWS * LANES, np.float32), np.empty(12, np.float32), np.empty(LANES, np.float32),
+            np.empty((LANES, 3), np.int64), np.empty((LANES // 8, 9), np.int64), np.empty(LANES // 8, np.int64),
+            np.empty(n_stack, np.int64))
 
 
 @inline
@@ -307,7 +465,7 @@ def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block
     per = group_size(block)
     n_g = (n_packets + per - 1) // per
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
-    st_slot, o_near, o_far, rays, pb, best, rset, rkk, act = packet_scratch(n_stack)
+    st_slot, o_near, o_far, rays, pb, best, rkk, grk, act, st_act = packet_scratch(n_stack)
     while True:
         g = next_task(counter, n_g)
         if g < 0:
@@ -319,8 +477,8 @@ def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block
             if wait == 0 and coherent(dirs, b, e):
                 entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t,
                                                  out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
-                                                 hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rset, rkk,
-                                                 act)
+                                                 hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
+                                                 act, st_act)
                 if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
                     wait = RETRY
                 continue
