@@ -190,6 +190,24 @@ def test_lanes_splat_int_vectors_and_bit_walks():
 
 
 @njit(cache=False)
+def _load_splat(a, i, out_f, out_i):
+    S.store8f(out_f, 0, S.load_splat8f(a, i))
+    S.store4f(out_f, 8, S.load_splat4f(a, i + 1))
+    S.store8i(out_i, 0, S.load_splat8i(a, i))
+    S.store4i(out_i, 8, S.load_splat4i(a, i + 1))
+
+
+def test_load_splat_puts_one_element_in_every_lane():
+    a = np.array([[1.5, -0.0], [np.nan, -np.inf], [3e38, 7.0]], np.float32)  # 2-D: flat indices
+    for i in range(a.size - 1):
+        out_f, out_i = np.empty(12, np.float32), np.empty(12, np.int32)
+        _load_splat(a, i, out_f, out_i)
+        flat = a.reshape(-1)
+        np.testing.assert_array_equal(out_f, [flat[i]] * 8 + [flat[i + 1]] * 4)
+        np.testing.assert_array_equal(out_i, np.array([flat[i]] * 8 + [flat[i + 1]] * 4, np.float32).view(np.int32))
+
+
+@njit(cache=False)
 def _compress(a, mask, out):
     return S.compress8f(out, 0, S.load8f(a, 0), mask)
 

@@ -19,7 +19,8 @@ Semantics (tested against numpy in ``tests/test_simd.py``):
 * Compares are ordered (false when either side is NaN) and return an ``int64`` bit mask, bit ``k``
   for lane ``k``.
 * Loads and stores take any C-contiguous array with 4-byte elements and a flat element index; the
-  int loads reinterpret the bits (a float32 record array may hold int32 fields).
+  int loads reinterpret the bits (a float32 record array may hold int32 fields). ``load_splat*``
+  loads one element into every lane.
 * Stores are volatile, so that each is one plain vector store: LLVM 22 would otherwise turn
   "grow the bin by this box" (``store8f(b, k, vmax(load8f(b, k), row))``) into a masked store,
   ``vmaskmovps`` on AVX2, slow on AMD and never forwarded to the next load (``_store_exact``).
@@ -92,6 +93,27 @@ def _make_load(vt: Vec):
         return vt(arr, idx), codegen
 
     return load
+
+
+def _make_load_splat(vt: Vec):
+    @intrinsic
+    def load_splat(typingctx, arr, idx):
+        """``arr.flat[idx]`` in every lane: one scalar load and a broadcast (``vbroadcastss`` from
+        memory with AVX), with no index checks or negative-index wraparound, as ``load*``."""
+        if not (_is_array4(arr) and isinstance(idx, types.Integer)):
+            return None
+
+        def codegen(context, builder, sig, args):
+            lv = _llvm_vec(vt)
+            p = _elem_pointer(context, builder, sig.args[0], args[0], args[1], sig.args[1], _llvm_elem(vt.kind))
+            x = builder.load(p, align=4)
+            v = builder.insert_element(ir.Constant(lv, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+            zeros = ir.Constant(ir.VectorType(ir.IntType(32), vt.lanes), [0] * vt.lanes)
+            return builder.shuffle_vector(v, ir.Constant(lv, ir.Undefined), zeros)
+
+        return vt(arr, idx), codegen
+
+    return load_splat
 
 
 class _VolatileStore(ir.instructions.StoreInstr):
@@ -413,6 +435,7 @@ def _make_compress(vt: Vec):
 
 
 load4f, load8f, load4i, load8i = (_make_load(t) for t in (vec4f, vec8f, vec4i, vec8i))
+load_splat4f, load_splat8f, load_splat4i, load_splat8i = (_make_load_splat(t) for t in (vec4f, vec8f, vec4i, vec8i))
 store4f, store8f, store4i, store8i = (_make_store(t) for t in (vec4f, vec8f, vec4i, vec8i))
 splat4f, splat8f, splat4i, splat8i = (_make_splat(t) for t in (vec4f, vec8f, vec4i, vec8i))
 compress4f, compress8f, compress4i, compress8i = (_make_compress(t) for t in (vec4f, vec8f, vec4i, vec8i))
@@ -422,7 +445,7 @@ lt_mask, le_mask, gt_mask, ge_mask, eq_mask, ne_mask = (_make_compare(op) for op
 select_lt, select_le, select_gt, select_ge, select_eq = (_make_select(op) for op in ("lt", "le", "gt", "ge", "eq"))
 
 __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
-           "load4f", "load8f", "load4i", "load8i", "store4f", "store8f", "store4i", "store8i",
+           "load4f", "load8f", "load4i", "load8i", "load_splat4f", "load_splat8f", "load_splat4i", "load_splat8i", "store4f", "store8f", "store4i", "store8i",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
            "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",

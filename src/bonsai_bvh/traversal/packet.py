@@ -22,7 +22,10 @@ hands the same lanes to the same float64 test; a group of mixed permutations, or
 few active rays for the leaf's triangles (``2 cnt > 3 active blocks``), tests ray by ray with
 ``vector.leaf_closest``. The hits are therefore those of the single-ray tracer, bit for bit.
 
-An incoherent packet is traced ray by ray (``vector.closest_one``), and so are the ``RETRY``
+A run of 32 whose rays change direction signs (the image's middle column) is traced as the two
+runs on either side of the first change (:func:`sign_change`) when they are coherent and at least
+``MIN_RUN`` long (Crytek Sponza x1.03, Conference x1.06). An incoherent packet is traced ray by
+ray (``vector.closest_one``), and so are the ``RETRY``
 packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
 average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
 packets. Measured (bonsais, width 8, 2 threads, the 4 views of 512 x 512 primary rays of
@@ -45,8 +48,8 @@ from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
-from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load8f, lt_mask, popcount, splat8f, store8f,
-                            vabs, vadd, vdiv, vget, vmax, vmin, vmul, vselect, vsub)
+from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load8f, load_splat8f, lt_mask, popcount, splat8f,
+                            store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vselect, vsub)
 from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup
 from . import vector
 from .vector import (DOWN, F32_INF, UP, closest_one, lane_scalar, leaf_closest, leaf_rows, near_far, order_children,
@@ -61,6 +64,8 @@ seen from afar: each ray of a row of pixels takes its own path) is slower than i
 by one; the next ``RETRY`` packets are then traced ray by ray (their neighbours in the image are
 likely the same) before the next packet is tried."""
 RETRY = 8
+MIN_RUN = 8
+"""A run of coherent rays shorter than this (one side of a sign change) is traced ray by ray."""
 SPREAD = np.float32(0.12)
 """A packet is coherent when, per axis, its unit directions differ by at most this much (about
 7 degrees): wider packets enter too many boxes that few of their rays need."""
@@ -105,6 +110,19 @@ def coherent(dirs, b, e):
 
 
 @inline
+def sign_change(dirs, b, e):
+    """The first ray of ``(b, e)`` whose direction differs from ray ``b``'s in the sign of a
+    component (zero counting as a sign of its own); ``e`` if none does."""
+    s0 = np.sign(dirs[b, 0])
+    s1 = np.sign(dirs[b, 1])
+    s2 = np.sign(dirs[b, 2])
+    for i in range(b + 1, e):
+        if np.sign(dirs[i, 0]) != s0 or np.sign(dirs[i, 1]) != s1 or np.sign(dirs[i, 2]) != s2:
+            return i
+    return e
+
+
+@inline
 def _corner_min(x0, x1, i0, i1):
     return vmin(vmin(vmul(x0, i0), vmul(x0, i1)), vmin(vmul(x1, i0), vmul(x1, i1)))
 
@@ -143,9 +161,10 @@ def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_
     k = 8 * g
     t0 = load8f(rays, R_TMIN * LANES + k)
     t1 = splat8f(F32_INF)
+    q0 = node * nodes.shape[1] + slot
     for a in range(3):
-        near = splat8f(nodes[node, o_near_row[a] + slot])
-        far = splat8f(nodes[node, o_far_row[a] + slot])
+        near = load_splat8f(nodes, q0 + o_near_row[a])
+        far = load_splat8f(nodes, q0 + o_far_row[a])
         o = load8f(rays, a * LANES + k)
         inv = load8f(rays, (3 + a) * LANES + k)
         t0 = vmax(vmul(vsub(near, o), inv), t0)
@@ -202,17 +221,20 @@ def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky
     hi8 = load8f(rays, R_TMAX * LANES + k)
     zero8 = splat8f(F0)
     bints = blocks.view(np.int32)
+    stride = blocks.shape[1]
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = rk[0], rk[1], rk[2], rk[3], rk[4], rk[5], rk[6], rk[7], rk[8]
     for blk in range(first, first + (cnt + 3) // 4):
         for lane in range(min(4, cnt - 4 * (blk - first))):
-            akx = vsub(splat8f(blocks[blk, rk[0] + lane]), ox8)
-            aky = vsub(splat8f(blocks[blk, rk[1] + lane]), oy8)
-            akz = vsub(splat8f(blocks[blk, rk[2] + lane]), oz8)
-            bkx = vsub(splat8f(blocks[blk, rk[3] + lane]), ox8)
-            bky = vsub(splat8f(blocks[blk, rk[4] + lane]), oy8)
-            bkz = vsub(splat8f(blocks[blk, rk[5] + lane]), oz8)
-            ckx = vsub(splat8f(blocks[blk, rk[6] + lane]), ox8)
-            cky = vsub(splat8f(blocks[blk, rk[7] + lane]), oy8)
-            ckz = vsub(splat8f(blocks[blk, rk[8] + lane]), oz8)
+            q0 = blk * stride + lane  # the triangle's coordinates, broadcast to every ray's lane
+            akx = vsub(load_splat8f(blocks, q0 + r0), ox8)
+            aky = vsub(load_splat8f(blocks, q0 + r1), oy8)
+            akz = vsub(load_splat8f(blocks, q0 + r2), oz8)
+            bkx = vsub(load_splat8f(blocks, q0 + r3), ox8)
+            bky = vsub(load_splat8f(blocks, q0 + r4), oy8)
+            bkz = vsub(load_splat8f(blocks, q0 + r5), oz8)
+            ckx = vsub(load_splat8f(blocks, q0 + r6), ox8)
+            cky = vsub(load_splat8f(blocks, q0 + r7), oy8)
+            ckz = vsub(load_splat8f(blocks, q0 + r8), oz8)
             a_x = vsub(akx, vmul(sx8, akz))
             a_y = vsub(aky, vmul(sy8, akz))
             b_x = vsub(bkx, vmul(sx8, bkz))
@@ -474,20 +496,30 @@ def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block
         for p in range(g * per, min(n_packets, (g + 1) * per)):
             b = p * PACKET
             e = min(n, b + PACKET)
-            if wait == 0 and coherent(dirs, b, e):
-                entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t,
-                                                 out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
-                                                 hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
-                                                 act, st_act)
-                if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
-                    wait = RETRY
-                continue
-            wait = max(0, wait - 1)
-            for i in range(b, e):  # ray by ray, as vector.closest_worker
-                t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2], dirs[i, 0],
-                                                   dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node, st_cnt, st_t,
-                                                   dist, hd, hc, hn, hs, rk)
-                store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+            # a run whose rays change direction signs (the image's middle column) is two runs
+            q = e if wait > 0 or coherent(dirs, b, e) else sign_change(dirs, b, e)
+            traced = False
+            for half in range(2):
+                rb = b if half == 0 else q
+                re = q if half == 0 else e
+                if rb >= re:
+                    continue
+                if wait == 0 and re - rb >= MIN_RUN and (re - rb == e - b or coherent(dirs, rb, re)):
+                    entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, rb, re, out_t,
+                                                     out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
+                                                     hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
+                                                     act, st_act)
+                    traced = True
+                    if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
+                        wait = RETRY + 1
+                    continue
+                for i in range(rb, re):  # ray by ray, as vector.closest_worker
+                    t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
+                                                       dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
+                                                       st_cnt, st_t, dist, hd, hc, hn, hs, rk)
+                    store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+            if not traced or wait > RETRY:
+                wait = max(0, wait - 1)
 
 
 @parallel_kernel
