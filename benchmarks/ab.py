@@ -102,7 +102,7 @@ def _trace_pairs(A, B, mesh, path, args) -> int:
                 t.prepare()
             for name in ("primary", "ao", "diffuse"):
                 o, d, tmax = rays[name]
-                kinds = {"closest": lambda t: t.intersect(o, d, t_max=tmax, n_threads=th),
+                kinds = {"closest": lambda t: t.intersect(o, d, t_max=tmax, n_threads=th, packets=False),
                          "any": lambda t: t.occluded(o, d, t_max=tmax, n_threads=th)}
                 if name == "primary":
                     kinds["packets"] = lambda t: t.intersect(o, d, t_max=tmax, n_threads=th, packets=True)

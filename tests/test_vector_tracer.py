@@ -220,6 +220,34 @@ def test_packets_through_vertices_edges_and_mixed_axes(method):
         assert (bvh.intersect(o, d, width=8, packets=True, t_max=a.t).face == a.face).all()
 
 
+def test_packets_auto_follows_the_rays_coherence():
+    """``packets="auto"`` (the default) traces packets for a camera's rays in row order and not for
+    scattered ones (``packet.coherent_share`` of 64 sampled runs against ``AUTO_PACKETS``), with
+    the same hits as either choice; a value other than True, False and "auto" is refused."""
+    from bonsai_bvh.rays import Camera
+    from bonsai_bvh.traversal import AUTO_PACKETS
+    from bonsai_bvh.traversal.packet import coherent_share
+
+    v, f = mixed_mesh(seed=4)
+    bvh = bonsai_bvh.build(v, f, method="bonsais")
+    o, d = Camera(eye=(0, 15, -45), target=(0, 2, 0), width=64, height=48, fov=8).rays()
+    rng = np.random.default_rng(3)
+    d_scattered = rng.standard_normal(d.shape).astype(np.float32)
+    assert coherent_share(d, 64) >= AUTO_PACKETS > coherent_share(d_scattered, 64)
+    assert coherent_share(d[:20], 64) == 1.0 and coherent_share(d[:0], 64) == 0.0  # fewer rays than a run, none
+    for dd in (d, d_scattered):
+        ref = bvh.intersect(o, dd, width=8, packets=False)
+        for packets in ("auto", True):
+            got = bvh.intersect(o, dd, width=8, packets=packets)
+            for x, y in zip((ref.t, ref.face, ref.u, ref.v), (got.t, got.face, got.u, got.v)):
+                np.testing.assert_array_equal(y, x)
+    np.testing.assert_array_equal(bvh.intersect(o, d).face, bvh.intersect(o, d, packets=False).face)
+    with pytest.raises(ValueError, match="packets must be True, False or 'auto', got 'yes'"):
+        bvh.intersect(o, d, packets="yes")
+    with pytest.raises(TypeError, match="packets must be True, False or 'auto', got 1"):
+        bvh.intersect(o, d, packets=1)
+
+
 def test_packets_that_do_not_pay_go_ray_by_ray():
     """A fine sphere seen whole from afar: each ray of a run of 32 takes its own path, so packets
     there enter boxes few of their rays need (``active < MIN_SHARED * entries``) and the packets

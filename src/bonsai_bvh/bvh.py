@@ -172,7 +172,7 @@ class BVH:
 
     # ------------------------------------------------------------------ queries
     def intersect(self, origins, directions, t_min=0.0, t_max=np.inf, *, width: int = DEFAULT_WIDTH,
-                  n_threads: int | None = None, progress=None, tracer: str = "auto", packets: bool = False) -> Hits:
+                  n_threads: int | None = None, progress=None, tracer: str = "auto", packets="auto") -> Hits:
         """Closest hit of every ray.
 
         Parameters
@@ -190,15 +190,19 @@ class BVH:
         tracer : {"auto", "simd", "scalar"}
             The SIMD tracer (widths 4 and 8, the default) or the scalar reference (any width);
             the results do not depend on it.
-        packets : bool
+        packets : {"auto", True, False}
             With the SIMD tracer at width 8, trace each run of 32 consecutive rays that are
             coherent (directions of one sign per axis, within about 7 degrees of each other: a
             camera's rays in row order) as one packet (``traversal/packet.py``); the others, and
             the 8 runs after a packet whose boxes were entered by fewer than 8 of its rays on
-            average, ray by ray. Same results either way. Off by default: measured at 0.9 to 1.35
-            times the single-ray speed on primary rays (the most on interiors with large faces,
-            the least on a fine scanned model seen whole; ``traversal/packet.py``). At width 4
-            and with ``tracer="scalar"`` there are no packets: the rays are traced one by one.
+            average, ray by ray. Same results either way. ``"auto"`` (the default) uses packets
+            when at least half of 64 runs of 32 sampled across the rays are coherent
+            (``packet.coherent_share``): camera rays in row order, not the bounces of a path
+            tracer. Measured on the primary rays of the benchmark's 14 scenes: 0.84 to 1.48
+            times the single-ray speed, 1.16 on the geometric mean (the most on interiors with
+            large faces, less than 1 only on the Bunny and the Dragon, fine scanned models seen
+            whole); forced on incoherent rays, 1 to 4 % slower than ray by ray. At width 4 and
+            with ``tracer="scalar"`` there are no packets: the rays are traced one by one.
 
         Returns
         -------
@@ -207,7 +211,7 @@ class BVH:
         """
         org, dirs, tmin, tmax = self._rays(origins, directions, t_min, t_max)
         data = self._tracer(width, tracer)
-        _check_bool(packets, "packets")
+        _check_packets(packets)
         with thread_limit(_threads(n_threads)):
             hits, _ = closest_hits(data, org, dirs, tmin, tmax, progress=progress, packets=packets)
         return hits
@@ -647,6 +651,17 @@ def _threads(n_threads):
 
 
 # ====================================================================== queries (issue 14)
+def _check_packets(value):
+    """``packets`` of the ray queries: True, False or "auto"."""
+    if isinstance(value, str):
+        if value != "auto":
+            raise ValueError(f"packets must be True, False or 'auto', got {value!r}")
+        return value
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"packets must be True, False or 'auto', got {value!r} ({type(value).__name__})")
+    return bool(value)
+
+
 def _check_bool(value, name):
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")

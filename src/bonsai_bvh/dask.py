@@ -565,7 +565,7 @@ def _ray_opts(width, n_threads, **extra):
 
 
 def intersect(tree, origins, directions, t_min=0.0, t_max=np.inf, *, chunk_size: int | None = None,
-              width: int = DEFAULT_WIDTH, n_threads: int | None = None, tracer: str = "auto", packets: bool = True,
+              width: int = DEFAULT_WIDTH, n_threads: int | None = None, tracer: str = "auto", packets="auto",
               client=None) -> DaskHits:
     """Closest hit of every ray, on Dask: :meth:`BVH.intersect <bonsai_bvh.BVH.intersect>` per chunk.
 
@@ -604,11 +604,11 @@ def intersect(tree, origins, directions, t_min=0.0, t_max=np.inf, *, chunk_size:
         Now for wrong dtypes, shapes and options; at compute time for bad values (NaN, inf
         origins, zero directions), naming the row within its chunk and the chunk's first row.
     """
-    from .bvh import TRACERS, _check_bool
+    from .bvh import TRACERS, _check_packets
 
     if tracer not in TRACERS:
         raise ValueError(f"tracer must be one of {TRACERS}, got {tracer!r}")
-    opts = _ray_opts(width, n_threads, tracer=tracer, packets=_check_bool(packets, "packets"))
+    opts = _ray_opts(width, n_threads, tracer=tracer, packets=_check_packets(packets))
     rows, arrays, consts = _ray_inputs(origins, directions, t_min, t_max, chunk_size)
     rec = _map_rows(tree, "intersect", rows, arrays, consts, opts, HIT_DTYPE, client)
     return DaskHits(_field(rec, "t"), _field(rec, "face"), _field(rec, "u"), _field(rec, "v"), rec)

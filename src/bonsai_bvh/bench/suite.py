@@ -173,7 +173,7 @@ def _trace_ours(bvh, rays, threads, repeats, pace=None):
             st = bvh.traversal_stats(o, d, t_max=tmax, any_hit=any_hit, n_threads=threads)
             work[f"{kind}_node_visits"] = st["mean_node_visits"]
             work[f"{kind}_triangle_tests"] = st["mean_triangle_tests"]
-        queries = {"closest": (lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads),
+        queries = {"closest": (lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads, packets=False),
                                lambda: pace.intersect(o, d, threads=threads)),
                    "any": (lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads),
                            lambda: pace.occluded(o, d, tmax, threads=threads))}

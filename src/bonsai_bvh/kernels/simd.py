@@ -445,7 +445,8 @@ lt_mask, le_mask, gt_mask, ge_mask, eq_mask, ne_mask = (_make_compare(op) for op
 select_lt, select_le, select_gt, select_ge, select_eq = (_make_select(op) for op in ("lt", "le", "gt", "ge", "eq"))
 
 __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
-           "load4f", "load8f", "load4i", "load8i", "load_splat4f", "load_splat8f", "load_splat4i", "load_splat8i", "store4f", "store8f", "store4i", "store8i",
+           "load4f", "load8f", "load4i", "load8i", "load_splat4f", "load_splat8f", "load_splat4i", "load_splat8i",
+           "store4f", "store8f", "store4i", "store8i",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
            "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",

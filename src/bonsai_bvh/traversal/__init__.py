@@ -25,6 +25,10 @@ scratch once (about a dozen small arrays). When scratch was allocated per block 
 rays): 2-20 % more rays/s on Crytek Sponza and Conference, the most on AO rays, whose short
 traversals made the allocation a larger share; a chunk of ``CHUNK`` rays still has 256 blocks."""
 
+AUTO_PACKETS = 0.5
+"""``packets="auto"`` traces packets when at least this share of the sampled runs of 32 rays is
+coherent (``packet.coherent_share``)."""
+
 
 class TraceData(NamedTuple):
     """What the traversal kernels need: a wide BVH and its leaf triangles.
@@ -97,11 +101,12 @@ def _chunks(n: int):
         yield b, min(n, b + CHUNK)
 
 
-def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None, packets: bool = False):
+def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None, packets=False):
     """Closest hits of the (validated) rays through ``data``: a :class:`TraceData` (the scalar
     tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results;
     with ``packets`` and width 8, runs of 32 coherent rays are traced as packets, see
-    ``traversal/packet.py``). Returns ``(Hits, stats)`` where ``stats`` is an ``(n, 2)`` int32
+    ``traversal/packet.py``; ``packets="auto"``: when ``packet.coherent_share`` of the rays is
+    at least ``AUTO_PACKETS``). Returns ``(Hits, stats)`` where ``stats`` is an ``(n, 2)`` int32
     array of node visits and triangle tests per ray (single-ray traversal), or None."""
     n = org.shape[0]
     out_t = np.empty(n, np.float32)
@@ -111,6 +116,8 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     out_s = np.zeros((n if stats else 0, 2), np.int32)
     packed = isinstance(data, PackedBVH)
     n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
+    if isinstance(packets, str):  # "auto"
+        packets = packed and not stats and data.width == 8 and n > 0 and packet.coherent_share(dirs, 64) >= AUTO_PACKETS
     for b, e in _chunks(n):
         args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
                 out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)

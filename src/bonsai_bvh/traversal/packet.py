@@ -28,17 +28,20 @@ runs on either side of the first change (:func:`sign_change`) when they are cohe
 ray (``vector.closest_one``), and so are the ``RETRY``
 packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
 average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
-packets. Measured (bonsais, width 8, 2 threads, the 4 views of 512 x 512 primary rays of
+packets (or ``"auto"`` chooses them). Measured (bonsais, width 8, 2 threads, the 4 views of 512 x 512 primary rays of
 ``bench.suite.make_rays``, alternated rounds, packets / single rays of the same tree): with the
 group leaf test and the parent's rays, against the per-ray leaves before, Crytek Sponza 1.07 ->
-1.40-1.53, Conference 0.89 -> 1.02-1.24, Breakfast Room 0.75 -> 1.00-1.05, White Room 0.91 ->
-1.03, the Bunny 0.82 -> 0.87 and the Dragon 0.83 -> 0.85 (each ray of a row of pixels takes its
+1.40-1.53, Conference 0.89 -> 1.02-1.24, Breakfast Room 0.75 -> 0.99-1.05, White Room 0.91 ->
+1.00-1.20, the Bunny 0.82 -> 0.87-0.97 and the Dragon 0.83 -> 0.84-0.93 (each ray of a row of pixels takes its
 own path through fine geometry: 1.7 rays per packet entry on the Dragon, 25 on Crytek Sponza).
 Before the group test, on Breakfast Room, 59 % of a packet's time went to its leaves (22 rays
 per leaf, in 3 groups, 3.5 triangles). Tracing a packet's last few rays on their own from the
 node where they are left (Embree's hybrid switch, at 4 or 8 rays) was slower on all four scenes
 tried; packets of 16 or 64 rays, ``MIN_SHARED`` 2 or 4 and ``RETRY`` 2 were no faster than 32,
-8 and 8. Packets stay off by default: they lose to single rays on fine geometry.
+8 and 8, and a packet that gives up after 8, 16 or 32 entries that did not pay (its rays then
+traced one by one from the start) gained nothing. ``BVH.intersect(..., packets="auto")``, the
+default, uses packets when :func:`coherent_share` of the rays is at least one half: they lose to
+single rays only on fine geometry seen whole (the Bunny, the Dragon: 0.84-0.97).
 """
 
 from __future__ import annotations
@@ -107,6 +110,24 @@ def coherent(dirs, b, e):
         if hi[a] - lo[a] > SPREAD:
             return False
     return True
+
+
+@kernel
+def coherent_share(dirs, n_samples):
+    """The share of ``n_samples`` runs of ``PACKET`` consecutive rays, evenly spaced over ``dirs``,
+    that are :func:`coherent` (all of them when there are fewer runs): what ``packets="auto"``
+    decides on."""
+    n = dirs.shape[0]
+    n_runs = (n + PACKET - 1) // PACKET
+    step = max(1, n_runs // max(1, n_samples))
+    hits = 0
+    tried = 0
+    for r in range(0, n_runs, step):
+        b = r * PACKET
+        tried += 1
+        if coherent(dirs, b, min(n, b + PACKET)):
+            hits += 1
+    return hits / max(1, tried)
 
 
 @inline
