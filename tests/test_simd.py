@@ -197,6 +197,12 @@ def _load_splat(a, i, out_f, out_i):
     S.store4i(out_i, 8, S.load_splat4i(a, i + 1))
 
 
+@njit(cache=False)
+def _splat_as(a, x, out):
+    S.store8f(out, 0, S.splat_as(S.load8f(a, 0), x))
+    S.store4f(out, 8, S.splat_as(S.load4f(a, 0), x))
+
+
 def test_load_splat_puts_one_element_in_every_lane():
     a = np.array([[1.5, -0.0], [np.nan, -np.inf], [3e38, 7.0]], np.float32)  # 2-D: flat indices
     for i in range(a.size - 1):
@@ -205,6 +211,14 @@ def test_load_splat_puts_one_element_in_every_lane():
         flat = a.reshape(-1)
         np.testing.assert_array_equal(out_f, [flat[i]] * 8 + [flat[i + 1]] * 4)
         np.testing.assert_array_equal(out_i, np.array([flat[i]] * 8 + [flat[i + 1]] * 4, np.float32).view(np.int32))
+
+
+def test_splat_as_takes_the_vectors_width():
+    a = np.arange(8, dtype=np.float32)
+    for x in (np.float32(2.5), np.float32(-np.inf), np.float32(np.nan)):
+        out = np.empty(12, np.float32)
+        _splat_as(a, x, out)
+        np.testing.assert_array_equal(out, np.full(12, x))
 
 
 @njit(cache=False)

@@ -177,6 +177,24 @@ def _make_splat(vt: Vec):
     return splat
 
 
+@intrinsic
+def splat_as(typingctx, v, x):
+    """A vector of ``v``'s type (lanes and kind) with ``x`` in every lane: constants for code
+    written once for 4 and 8 lanes."""
+    if not (isinstance(v, Vec) and isinstance(x, (types.Float, types.Integer, types.Boolean))):
+        return None
+    scalar = types.float32 if v.kind == "f" else types.int32
+
+    def codegen(context, builder, sig, args):
+        lv = _llvm_vec(v)
+        s = context.cast(builder, args[1], sig.args[1], scalar)
+        e = builder.insert_element(ir.Constant(lv, ir.Undefined), s, ir.Constant(ir.IntType(32), 0))
+        zeros = ir.Constant(ir.VectorType(ir.IntType(32), v.lanes), [0] * v.lanes)
+        return builder.shuffle_vector(e, ir.Constant(lv, ir.Undefined), zeros)
+
+    return v(v, x), codegen
+
+
 def _make_binary(op: str):
     @intrinsic
     def binary(typingctx, a, b):
@@ -448,6 +466,6 @@ __all__ = ["Vec", "vec4f", "vec8f", "vec4i", "vec8i", "native_lanes",
            "load4f", "load8f", "load4i", "load8i", "load_splat4f", "load_splat8f", "load_splat4i", "load_splat8i",
            "store4f", "store8f", "store4i", "store8i",
            "splat4f", "splat8f", "splat4i", "splat8i", "compress4f", "compress8f", "compress4i", "compress8i",
-           "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
+           "splat_as", "vadd", "vsub", "vmul", "vdiv", "vmax", "vmin", "vabs", "vget", "vset",
            "lt_mask", "le_mask", "gt_mask", "ge_mask", "eq_mask", "ne_mask",
            "select_lt", "select_le", "select_gt", "select_ge", "select_eq", "vselect", "vconcat", "ctz", "popcount", "row_half_area", "prefetch"]

@@ -51,12 +51,12 @@ from numba import prange
 
 from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
-from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load8f, load_splat8f, lt_mask, popcount, splat8f,
-                            store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vselect, vsub)
-from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup
+from ..kernels.simd import (ctz, le_mask, load8f, load_splat8f, popcount, splat8f, store8f, vget, vmax, vmin, vmul,
+                            vselect, vsub)
+from .triangle import F0, pick, ray_setup
 from . import vector
-from .vector import (DOWN, F32_INF, UP, closest_one, lane_scalar, leaf_closest, leaf_rows, near_far, order_children,
-                     ray_scratch)
+from .vector import (DOWN, F32_INF, UP, block_depth, closest_one, edge_functions, lane_scalar, leaf_closest, leaf_rows,
+                     near_far, order_children, ray_scratch)
 from .wide import MARGIN, store_hit, widen
 
 PACKET = 32
@@ -227,10 +227,11 @@ def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky
     """The leaf of ``cnt`` triangles from block ``first`` against the rays of group ``g`` (rays
     ``8 g .. 8 g + 7`` of the packet starting at ray ``b``) whose bit is set in ``m``, one triangle
     at a time with the rays in the lanes. Every ray of the group has the permutation ``kx, ky, kz``
-    (``rk`` its rows, ``vector.leaf_rows``): then each lane computes, operation for operation, what
-    ``vector.block_edges`` and ``block_depth`` compute in that triangle's lane for that ray alone,
-    so the hits are the single-ray ones bit for bit; lanes that float32 cannot decide go to
-    ``vector.lane_scalar`` as there. The rays' best hits (and cull rows) are updated."""
+    (``rk`` its rows, ``vector.leaf_rows``): then each lane computes what the single-ray block test
+    computes in that triangle's lane for that ray alone, with the same functions
+    (``vector.edge_functions`` and ``block_depth``, here on 8 lanes), so the hits are the
+    single-ray ones bit for bit; lanes that float32 cannot decide go to ``vector.lane_scalar`` as
+    there. The rays' best hits (and cull rows) are updated."""
     k = 8 * g
     ox8 = load8f(rays, R_OKX * LANES + k)
     oy8 = load8f(rays, (R_OKX + 1) * LANES + k)
@@ -240,7 +241,6 @@ def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky
     sz8 = load8f(rays, (R_SX + 2) * LANES + k)
     lo8 = load8f(rays, R_TMIN * LANES + k)
     hi8 = load8f(rays, R_TMAX * LANES + k)
-    zero8 = splat8f(F0)
     bints = blocks.view(np.int32)
     stride = blocks.shape[1]
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = rk[0], rk[1], rk[2], rk[3], rk[4], rk[5], rk[6], rk[7], rk[8]
@@ -256,32 +256,11 @@ def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky
             ckx = vsub(load_splat8f(blocks, q0 + r6), ox8)
             cky = vsub(load_splat8f(blocks, q0 + r7), oy8)
             ckz = vsub(load_splat8f(blocks, q0 + r8), oz8)
-            a_x = vsub(akx, vmul(sx8, akz))
-            a_y = vsub(aky, vmul(sy8, akz))
-            b_x = vsub(bkx, vmul(sx8, bkz))
-            b_y = vsub(bky, vmul(sy8, bkz))
-            c_x = vsub(ckx, vmul(sx8, ckz))
-            c_y = vsub(cky, vmul(sy8, ckz))
-            u = vsub(vmul(c_x, b_y), vmul(c_y, b_x))
-            v = vsub(vmul(a_x, c_y), vmul(a_y, c_x))
-            w = vsub(vmul(b_x, a_y), vmul(b_y, a_x))
-            zero = (eq_mask(u, zero8) | eq_mask(v, zero8) | eq_mask(w, zero8)) & m
-            neg = lt_mask(u, zero8) | lt_mask(v, zero8) | lt_mask(w, zero8)
-            pos = gt_mask(u, zero8) | gt_mask(v, zero8) | gt_mask(w, zero8)
-            inside = m & ~zero & ~(neg & pos)
+            u, v, w, zero, inside = edge_functions(akx, aky, akz, bkx, bky, bkz, ckx, cky, ckz, sx8, sy8, m)
             if (zero | inside) == 0:  # no ray within or on the triangle's edges
                 continue
-            za = vmul(sz8, akz)
-            zb = vmul(sz8, bkz)
-            zc = vmul(sz8, ckz)
-            det = vadd(vadd(u, v), w)
-            rcp = vdiv(splat8f(F1), det)
-            t = vmul(vadd(vadd(vmul(u, za), vmul(v, zb)), vmul(w, zc)), rcp)
-            at = vabs(t)
-            near = le_mask(at, vmul(splat8f(NEAR_ZERO), vadd(vadd(vabs(za), vabs(zb)), vabs(zc))))
-            finite = lt_mask(at, splat8f(F32_INF))
-            special = zero | (inside & (near | ~finite))
-            ok = inside & ~special & ge_mask(t, lo8) & le_mask(t, hi8)
+            ok, special, t, uu, vv = block_depth(u, v, w, vmul(sz8, akz), vmul(sz8, bkz), vmul(sz8, ckz), zero, inside,
+                                                 lo8, hi8)
             f = bints[blk, 36 + lane]
             while special != 0:
                 q = ctz(special)
@@ -293,14 +272,11 @@ def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky
                                             rays[(R_SX + 2) * LANES + j], t_min[i], t_max[i])
                 if h:
                     _take_hit(j, i, ts, f, us, vs, best, out_face, out_u, out_v, rays)
-            if ok != 0:
-                uu = vmul(v, rcp)
-                vv = vmul(w, rcp)
-                while ok != 0:
-                    q = ctz(ok)
-                    ok &= ok - 1
-                    _take_hit(k + q, b + k + q, vget(t, q), f, vget(uu, q), vget(vv, q), best, out_face, out_u,
-                              out_v, rays)
+            while ok != 0:
+                q = ctz(ok)
+                ok &= ok - 1
+                _take_hit(k + q, b + k + q, vget(t, q), f, vget(uu, q), vget(vv, q), best, out_face, out_u, out_v,
+                          rays)
 
 
 @kernel

@@ -39,7 +39,8 @@ from numba import prange
 from ..kernels.jit import batch_kernel, inline, kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_block, workers
 from ..kernels.simd import (ctz, eq_mask, ge_mask, gt_mask, le_mask, load4f, load8f, lt_mask, prefetch,
-                            splat4f, splat8f, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul, vsub)
+                            splat4f, splat8f, splat_as, store4f, store8f, vabs, vadd, vdiv, vget, vmax, vmin, vmul,
+                            vsub)
 from .triangle import F0, F1, NEAR_ZERO, pick, ray_setup, watertight9
 from .wide import MARGIN, ROBUST, store_any, store_hit, widen
 
@@ -96,16 +97,41 @@ def node_test(width, nodes, base, rows, ox, oy, oz, ix, iy, iz, t_lo, t_hi, dist
 
 # ---------------------------------------------------------------- leaf blocks
 @inline
+def edge_functions(akx, aky, akz, bkx, bky, bkz, ckx, cky, ckz, sx, sy, valid):
+    """The watertight test's sheared edge functions, one (ray, triangle) pair per lane, from the
+    vertices' permuted coordinates relative to the ray's origin and the ray's shear ``sx, sy``
+    (vectors of 4 or 8 lanes; a lane may hold another ray, ``packet.leaf_group8``, or another
+    triangle, ``block_edges``). Returns ``(u, v, w, zero, inside)``: the edge functions and the
+    bit masks (within ``valid``) of the lanes with an edge function exactly 0 and of those
+    strictly inside their three edges."""
+    a_x = vsub(akx, vmul(sx, akz))
+    a_y = vsub(aky, vmul(sy, akz))
+    b_x = vsub(bkx, vmul(sx, bkz))
+    b_y = vsub(bky, vmul(sy, bkz))
+    c_x = vsub(ckx, vmul(sx, ckz))
+    c_y = vsub(cky, vmul(sy, ckz))
+    u = vsub(vmul(c_x, b_y), vmul(c_y, b_x))
+    v = vsub(vmul(a_x, c_y), vmul(a_y, c_x))
+    w = vsub(vmul(b_x, a_y), vmul(b_y, a_x))
+    z = splat_as(u, F0)
+    zero = (eq_mask(u, z) | eq_mask(v, z) | eq_mask(w, z)) & valid
+    neg = lt_mask(u, z) | lt_mask(v, z) | lt_mask(w, z)
+    pos = gt_mask(u, z) | gt_mask(v, z) | gt_mask(w, z)
+    inside = valid & ~zero & ~(neg & pos)
+    return u, v, w, zero, inside
+
+
+@inline
 def block_edges(blocks, base, rk, okx, oky, okz, sx, sy, sz, valid):
     """The first half of the vector watertight test of the 4 triangles of the block at
-    ``blocks.flat[base:]``: the sheared edge functions.
+    ``blocks.flat[base:]``: the sheared edge functions (:func:`edge_functions`).
 
     ``rk`` holds the row offsets of the permuted coordinates ``kx, ky, kz`` of the three vertices
     (9 entries), ``okx, oky, okz`` the origin's permuted coordinates. Returns ``(u, v, w, za, zb,
     zc, zero, inside)``: the edge functions, the vertices' scaled depths, and the bit masks of the
     lanes with an edge function exactly 0 and of those strictly inside their three edges."""
     ox4, oy4, oz4 = splat4f(okx), splat4f(oky), splat4f(okz)
-    sx4, sy4, sz4 = splat4f(sx), splat4f(sy), splat4f(sz)
+    sz4 = splat4f(sz)
     akx = vsub(load4f(blocks, base + rk[0]), ox4)
     aky = vsub(load4f(blocks, base + rk[1]), oy4)
     akz = vsub(load4f(blocks, base + rk[2]), oz4)
@@ -115,37 +141,27 @@ def block_edges(blocks, base, rk, okx, oky, okz, sx, sy, sz, valid):
     ckx = vsub(load4f(blocks, base + rk[6]), ox4)
     cky = vsub(load4f(blocks, base + rk[7]), oy4)
     ckz = vsub(load4f(blocks, base + rk[8]), oz4)
-    a_x = vsub(akx, vmul(sx4, akz))
-    a_y = vsub(aky, vmul(sy4, akz))
-    b_x = vsub(bkx, vmul(sx4, bkz))
-    b_y = vsub(bky, vmul(sy4, bkz))
-    c_x = vsub(ckx, vmul(sx4, ckz))
-    c_y = vsub(cky, vmul(sy4, ckz))
-    u = vsub(vmul(c_x, b_y), vmul(c_y, b_x))
-    v = vsub(vmul(a_x, c_y), vmul(a_y, c_x))
-    w = vsub(vmul(b_x, a_y), vmul(b_y, a_x))
-    zero4 = splat4f(F0)
-    zero = (eq_mask(u, zero4) | eq_mask(v, zero4) | eq_mask(w, zero4)) & valid
-    neg = lt_mask(u, zero4) | lt_mask(v, zero4) | lt_mask(w, zero4)
-    pos = gt_mask(u, zero4) | gt_mask(v, zero4) | gt_mask(w, zero4)
-    inside = valid & ~zero & ~(neg & pos)
+    u, v, w, zero, inside = edge_functions(akx, aky, akz, bkx, bky, bkz, ckx, cky, ckz, splat4f(sx), splat4f(sy),
+                                           valid)
     return u, v, w, vmul(sz4, akz), vmul(sz4, bkz), vmul(sz4, ckz), zero, inside
 
 
 @inline
 def block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max):
-    """The second half (``block_edges`` gives its arguments): the hit distances. Returns ``(hit,
-    special, t, u, v)``: the bit masks of the lanes hit in ``[t_min, t_max]`` and of the lanes the
-    scalar test must decide, and the lanes' ``t, u, v`` (meaningful where ``hit``)."""
+    """The second half (``block_edges`` or ``edge_functions`` gives its arguments): the hit
+    distances, ``t_min`` and ``t_max`` vectors of the lanes' width (each lane's ray's interval).
+    Returns ``(hit, special, t, u, v)``: the bit masks of the lanes hit in ``[t_min, t_max]`` and
+    of the lanes the scalar test must decide, and the lanes' ``t, u, v`` (meaningful where
+    ``hit``)."""
     det = vadd(vadd(u, v), w)
-    rcp = vdiv(splat4f(F1), det)
+    rcp = vdiv(splat_as(u, F1), det)
     t = vmul(vadd(vadd(vmul(u, za), vmul(v, zb)), vmul(w, zc)), rcp)
     at = vabs(t)
-    near = le_mask(at, vmul(splat4f(NEAR_ZERO), vadd(vadd(vabs(za), vabs(zb)), vabs(zc))))
-    finite = lt_mask(at, splat4f(F32_INF))
+    near = le_mask(at, vmul(splat_as(u, NEAR_ZERO), vadd(vadd(vabs(za), vabs(zb)), vabs(zc))))
+    finite = lt_mask(at, splat_as(u, F32_INF))
     special = zero | (inside & (near | ~finite))
     regular = inside & ~special
-    ok = regular & ge_mask(t, splat4f(t_min)) & le_mask(t, splat4f(t_max))
+    ok = regular & ge_mask(t, t_min) & le_mask(t, t_max)
     return ok, special, t, vmul(v, rcp), vmul(w, rcp)
 
 
@@ -194,7 +210,7 @@ def leaf_closest(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, 
             continue
         # tested against the ray's own interval, not the best hit so far, so that each (ray,
         # triangle) pair gives the same answer whatever the visiting order
-        ok, special, t, u, v = block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max)
+        ok, special, t, u, v = block_depth(u, v, w, za, zb, zc, zero, inside, splat4f(t_min), splat4f(t_max))
         while special != 0:
             lane = ctz(special)
             special &= special - 1
@@ -224,7 +240,7 @@ def leaf_any(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, 
         u, v, w, za, zb, zc, zero, inside = block_edges(blocks, blk * 40, rk, okx, oky, okz, sx, sy, sz, valid)
         if (zero | inside) == 0:  # no lane within or on its edges
             continue
-        ok, special, t, u, v = block_depth(u, v, w, za, zb, zc, zero, inside, t_min, t_max)
+        ok, special, t, u, v = block_depth(u, v, w, za, zb, zc, zero, inside, splat4f(t_min), splat4f(t_max))
         lowest = ctz(ok) if ok != 0 else 4
         while special != 0:  # special lanes below the first plain hit, in lane order
             lane = ctz(special)
