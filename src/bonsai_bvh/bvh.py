@@ -198,10 +198,11 @@ class BVH:
             average, ray by ray. Same results either way. ``"auto"`` (the default) uses packets
             when at least half of 64 runs of 32 sampled across the rays are coherent
             (``packet.coherent_share``): camera rays in row order, not the bounces of a path
-            tracer. Measured on the primary rays of the benchmark's 14 scenes: 0.84 to 1.48
-            times the single-ray speed, 1.16 on the geometric mean (the most on interiors with
-            large faces, less than 1 only on the Bunny and the Dragon, fine scanned models seen
-            whole); forced on incoherent rays, 1 to 4 % slower than ray by ray. At width 4 and
+            tracer. Measured on the primary rays of the benchmark's 14 scenes: 0.90 to 1.48
+            times the single-ray speed, 1.16 on the geometric mean (1.15 in the benchmark run
+            of BENCHMARKS.md); the most on interiors with large faces, less than 1 on the Bunny
+            and the Dragon (fine scanned models seen whole) and, in one of two runs, on White
+            Room. Forced on incoherent rays, 1 to 4 % slower than ray by ray. At width 4 and
             with ``tracer="scalar"`` there are no packets: the rays are traced one by one.
 
         Returns

@@ -41,7 +41,8 @@ tried; packets of 16 or 64 rays, ``MIN_SHARED`` 2 or 4 and ``RETRY`` 2 were no f
 8 and 8, and a packet that gives up after 8, 16 or 32 entries that did not pay (its rays then
 traced one by one from the start) gained nothing. ``BVH.intersect(..., packets="auto")``, the
 default, uses packets when :func:`coherent_share` of the rays is at least one half: they lose to
-single rays only on fine geometry seen whole (the Bunny, the Dragon: 0.84-0.97).
+single rays on fine geometry seen whole (the Bunny, the Dragon: 0.84-0.97) and, in one of two runs,
+on White Room (0.82 in the benchmark run of 4fe9f1b).
 """
 
 from __future__ import annotations
