@@ -14,7 +14,7 @@ from reference import brute_force_closest
 
 import bonsai_bvh
 from bonsai_bvh.kernels.simd import splat8f, vget
-from bonsai_bvh.traversal.packet import _corner_max, _corner_min, coherent
+from bonsai_bvh.traversal.packet import _corner_max, _corner_min, coherent, plan_run
 
 METHODS = bonsai_bvh.methods()
 DATA = Path(__file__).resolve().parent / "data"
@@ -220,6 +220,31 @@ def test_packets_through_vertices_edges_and_mixed_axes(method):
         assert (bvh.intersect(o, d, width=8, packets=True, t_max=a.t).face == a.face).all()
 
 
+@njit(cache=False)
+def _plan(d, b, e):
+    return plan_run(d, b, e)
+
+
+def test_a_run_is_cut_at_a_sign_change_and_only_coherent_sides_are_packets():
+    """``packet.plan_run``: a coherent run is one packet; a run whose x direction changes sign at
+    ray 12 is two packets; cut at ray 3, its first side is too short (``MIN_RUN``); a run with a
+    zero component in every ray, or spread over a right angle, has no change of sign and is
+    incoherent: ray by ray, not a packet."""
+    n = 32
+    base = np.stack([np.linspace(0.05, 0.1, n), np.full(n, 0.2), np.full(n, 1.0)], -1).astype(np.float32)
+    assert _plan(base, 0, n) == (n, True, False)
+    for cut, first in ((12, True), (3, False)):
+        d = base.copy()
+        d[:cut, 0] *= -1
+        assert _plan(d, 0, n) == (cut, first, True)
+    d = base.copy()
+    d[:, 0] = 0
+    assert _plan(d, 0, n) == (n, False, False)
+    d = base.copy()
+    d[:, 0] = np.linspace(0.01, 5.0, n)  # one sign, a wide spread
+    assert _plan(d, 0, n) == (n, False, False)
+
+
 def test_packets_auto_follows_the_rays_coherence():
     """``packets="auto"`` (the default) traces packets for a camera's rays in row order and not for
     scattered ones (``packet.coherent_share`` of 64 sampled runs against ``AUTO_PACKETS``), with
@@ -241,7 +266,21 @@ def test_packets_auto_follows_the_rays_coherence():
             got = bvh.intersect(o, dd, width=8, packets=packets)
             for x, y in zip((ref.t, ref.face, ref.u, ref.v), (got.t, got.face, got.u, got.v)):
                 np.testing.assert_array_equal(y, x)
-    np.testing.assert_array_equal(bvh.intersect(o, d).face, bvh.intersect(o, d, packets=False).face)
+    # which driver "auto" calls: the packets' for the camera, the single rays' for the scattered
+    from bonsai_bvh.traversal import packet
+    calls = []
+    real = packet.closest_batch
+    try:
+        packet.closest_batch = lambda *a: (calls.append(1), real(*a))[1]
+        bvh.intersect(o, d, width=8)
+        assert len(calls) == 1
+        bvh.intersect(o, d_scattered, width=8)
+        bvh.intersect(o, d, width=8, packets=False)
+        assert len(calls) == 1
+        bvh.intersect(o, d_scattered, width=8, packets=True)
+        assert len(calls) == 2
+    finally:
+        packet.closest_batch = real
     with pytest.raises(ValueError, match="packets must be True, False or 'auto', got 'yes'"):
         bvh.intersect(o, d, packets="yes")
     with pytest.raises(TypeError, match="packets must be True, False or 'auto', got 1"):

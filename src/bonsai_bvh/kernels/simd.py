@@ -95,6 +95,14 @@ def _make_load(vt: Vec):
     return load
 
 
+def _broadcast(builder, vt: Vec, x):
+    """``x`` (an LLVM scalar of ``vt``'s element type) in every lane of a ``vt`` vector."""
+    lv = _llvm_vec(vt)
+    v = builder.insert_element(ir.Constant(lv, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+    zeros = ir.Constant(ir.VectorType(ir.IntType(32), vt.lanes), [0] * vt.lanes)
+    return builder.shuffle_vector(v, ir.Constant(lv, ir.Undefined), zeros)
+
+
 def _make_load_splat(vt: Vec):
     @intrinsic
     def load_splat(typingctx, arr, idx):
@@ -104,12 +112,8 @@ def _make_load_splat(vt: Vec):
             return None
 
         def codegen(context, builder, sig, args):
-            lv = _llvm_vec(vt)
             p = _elem_pointer(context, builder, sig.args[0], args[0], args[1], sig.args[1], _llvm_elem(vt.kind))
-            x = builder.load(p, align=4)
-            v = builder.insert_element(ir.Constant(lv, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
-            zeros = ir.Constant(ir.VectorType(ir.IntType(32), vt.lanes), [0] * vt.lanes)
-            return builder.shuffle_vector(v, ir.Constant(lv, ir.Undefined), zeros)
+            return _broadcast(builder, vt, builder.load(p, align=4))
 
         return vt(arr, idx), codegen
 
@@ -166,11 +170,7 @@ def _make_splat(vt: Vec):
             return None
 
         def codegen(context, builder, sig, args):
-            lv = _llvm_vec(vt)
-            s = context.cast(builder, args[0], sig.args[0], scalar)
-            v = builder.insert_element(ir.Constant(lv, ir.Undefined), s, ir.Constant(ir.IntType(32), 0))
-            zeros = ir.Constant(ir.VectorType(ir.IntType(32), vt.lanes), [0] * vt.lanes)
-            return builder.shuffle_vector(v, ir.Constant(lv, ir.Undefined), zeros)
+            return _broadcast(builder, vt, context.cast(builder, args[0], sig.args[0], scalar))
 
         return vt(x), codegen
 
@@ -186,11 +186,7 @@ def splat_as(typingctx, v, x):
     scalar = types.float32 if v.kind == "f" else types.int32
 
     def codegen(context, builder, sig, args):
-        lv = _llvm_vec(v)
-        s = context.cast(builder, args[1], sig.args[1], scalar)
-        e = builder.insert_element(ir.Constant(lv, ir.Undefined), s, ir.Constant(ir.IntType(32), 0))
-        zeros = ir.Constant(ir.VectorType(ir.IntType(32), v.lanes), [0] * v.lanes)
-        return builder.shuffle_vector(e, ir.Constant(lv, ir.Undefined), zeros)
+        return _broadcast(builder, v, context.cast(builder, args[1], sig.args[1], scalar))
 
     return v(v, x), codegen
 

@@ -115,12 +115,13 @@ def coherent(dirs, b, e):
 
 @kernel
 def coherent_share(dirs, n_samples):
-    """The share of ``n_samples`` runs of ``PACKET`` consecutive rays, evenly spaced over ``dirs``,
-    that are :func:`coherent` (all of them when there are fewer runs): what ``packets="auto"``
-    decides on."""
+    """The share of at most ``n_samples`` runs of ``PACKET`` consecutive rays, evenly spaced over
+    ``dirs`` (all of them when there are fewer runs), that are :func:`coherent`: what
+    ``packets="auto"`` decides on; 0 for no rays."""
     n = dirs.shape[0]
     n_runs = (n + PACKET - 1) // PACKET
-    step = max(1, n_runs // max(1, n_samples))
+    k = max(1, n_samples)
+    step = max(1, (n_runs + k - 1) // k)
     hits = 0
     tried = 0
     for r in range(0, n_runs, step):
@@ -142,6 +143,22 @@ def sign_change(dirs, b, e):
         if np.sign(dirs[i, 0]) != s0 or np.sign(dirs[i, 1]) != s1 or np.sign(dirs[i, 2]) != s2:
             return i
     return e
+
+
+@inline
+def plan_run(dirs, b, e):
+    """How the run of rays ``[b, e)`` is traced: ``(q, first, second)``, where the run is cut at
+    ``q`` (``e``: not cut) and ``first`` / ``second`` say whether ``[b, q)`` / ``[q, e)`` go as
+    packets (else ray by ray). A :func:`coherent` run is one packet; otherwise it is cut at its
+    first change of a direction sign (:func:`sign_change`: the image's middle column), and each
+    side is a packet when it is coherent and at least ``MIN_RUN`` long. A run that is incoherent
+    without a change of sign (a zero component, a wide spread) goes ray by ray."""
+    if coherent(dirs, b, e):
+        return e, True, False
+    q = sign_change(dirs, b, e)
+    first = q < e and q - b >= MIN_RUN and coherent(dirs, b, q)
+    second = e - q >= MIN_RUN and coherent(dirs, q, e)
+    return q, first, second
 
 
 @inline
@@ -176,8 +193,8 @@ def packet_node_test8(nodes, base, o_near, o_far, pb, t_lo, t_hi, dist):
 
 
 @inline
-def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_rays):
-    """Bit mask of the rays ``8 g .. 8 g + 7`` (of ``n_rays``) that enter child ``slot`` of record
+def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g):
+    """Bit mask of the rays ``8 g .. 8 g + 7`` that enter child ``slot`` of record
     ``node`` within their own ``[t_min, cull]``: the single-ray slab test, one ray per lane.
     ``rays`` is the packet's SoA scratch (rows ``R_*``)."""
     k = 8 * g
@@ -193,11 +210,7 @@ def rays_enter_box8(nodes, node, slot, width, o_near_row, o_far_row, rays, g, n_
         t1 = vmin(vmul(vsub(far, o), inv), t1)
     t1 = vmax(vmul(t1, splat8f(UP)), vmul(t1, splat8f(DOWN)))  # widened: x UP above 0, x DOWN below
     t1 = vmin(t1, load8f(rays, R_CULL * LANES + k))
-    m = le_mask(t0, t1)
-    left = n_rays - k
-    if left < 8:
-        m &= (np.int64(1) << left) - 1
-    return m
+    return le_mask(t0, t1)  # lanes past the packet: the caller's parent mask has no bit for them
 
 
 @inline
@@ -375,7 +388,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         for g in range(n_groups):
             m = (pact >> (8 * g)) & 255
             if slot >= 0 and m != 0:
-                m &= rays_enter_box8(nodes, slot // 8, slot % 8, width, o_near, o_far, rays, g, n_rays)
+                m &= rays_enter_box8(nodes, slot // 8, slot % 8, width, o_near, o_far, rays, g)
             act[g] = m
             if m != 0:
                 cur_act |= m << (8 * g)
@@ -490,34 +503,33 @@ def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block
         g = next_task(counter, n_g)
         if g < 0:
             break
-        wait = 0  # packets to trace ray by ray before the next try as a packet
+        wait = 0  # runs to trace ray by ray before the next try as a packet
         for p in range(g * per, min(n_packets, (g + 1) * per)):
             b = p * PACKET
             e = min(n, b + PACKET)
-            # a run whose rays change direction signs (the image's middle column) is two runs
-            q = e if wait > 0 or coherent(dirs, b, e) else sign_change(dirs, b, e)
-            traced = False
+            if wait > 0:
+                q, first, second = e, False, False
+                wait -= 1
+            else:
+                q, first, second = plan_run(dirs, b, e)
+            bad = False
             for half in range(2):
                 rb = b if half == 0 else q
                 re = q if half == 0 else e
-                if rb >= re:
-                    continue
-                if wait == 0 and re - rb >= MIN_RUN and (re - rb == e - b or coherent(dirs, rb, re)):
+                if (first if half == 0 else second) and not bad:
                     entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, rb, re, out_t,
                                                      out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
                                                      hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
                                                      act, st_act)
-                    traced = True
-                    if active < MIN_SHARED * entries:  # too few rays per box for the packet to pay
-                        wait = RETRY + 1
+                    bad = active < MIN_SHARED * entries  # too few rays per box for the packet to pay
                     continue
                 for i in range(rb, re):  # ray by ray, as vector.closest_worker
                     t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
                                                        dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
                                                        st_cnt, st_t, dist, hd, hc, hn, hs, rk)
                     store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
-            if not traced or wait > RETRY:
-                wait = max(0, wait - 1)
+            if bad:
+                wait = RETRY
 
 
 @parallel_kernel
