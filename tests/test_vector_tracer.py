@@ -14,7 +14,8 @@ from reference import brute_force_closest
 
 import bonsai_bvh
 from bonsai_bvh.kernels.simd import splat8f, vget
-from bonsai_bvh.traversal.packet import _corner_max, _corner_min, coherent, plan_run
+from bonsai_bvh.traversal.packet import (_corner_max, _corner_min, coherent, packet_count, packet_lanes, run_lanes,
+                                         sign_split)
 
 METHODS = bonsai_bvh.methods()
 DATA = Path(__file__).resolve().parent / "data"
@@ -125,7 +126,8 @@ def test_tracer_argument():
 
 @njit(cache=False)
 def _coherent(d, b, e):
-    return coherent(d, b, e)
+    lr = np.empty(64, np.int64)
+    return coherent(d, lr, run_lanes(b, e, lr))
 
 
 @pytest.mark.parametrize("method", ["binned", "bonsais", "sbvh"])
@@ -221,28 +223,138 @@ def test_packets_through_vertices_edges_and_mixed_axes(method):
 
 
 @njit(cache=False)
-def _plan(d, b, e):
-    return plan_run(d, b, e)
+def _split(d, b, e):
+    lr = np.empty(64, np.int64)
+    return sign_split(lr, run_lanes(b, e, lr), d)
 
 
-def test_a_run_is_cut_at_a_sign_change_and_only_coherent_sides_are_packets():
-    """``packet.plan_run``: a coherent run is one packet; a run whose x direction changes sign at
-    ray 12 is two packets; cut at ray 3, its first side is too short (``MIN_RUN``); a run with a
-    zero component in every ray, or spread over a right angle, has no change of sign and is
-    incoherent: ray by ray, not a packet."""
+def _bits(lanes):
+    return sum(1 << j for j in lanes)
+
+
+def test_a_packet_is_split_at_a_sign_change_and_only_coherent_sides_are_packets():
+    """``packet.sign_split`` of a packet that is not coherent: the lanes with its first ray's
+    direction signs and the rest, each only with ``MIN_RUN`` rays or more, neither when all share
+    one sign pattern (a zero component, a wide spread); and ``closest_packet`` refuses lanes that
+    are not coherent, writing nothing, so that they go ray by ray."""
+    from bonsai_bvh.traversal import packet
+
     n = 32
     base = np.stack([np.linspace(0.05, 0.1, n), np.full(n, 0.2), np.full(n, 1.0)], -1).astype(np.float32)
-    assert _plan(base, 0, n) == (n, True, False)
+    assert _coherent(base, 0, n)
     for cut, first in ((12, True), (3, False)):
         d = base.copy()
         d[:cut, 0] *= -1
-        assert _plan(d, 0, n) == (cut, first, True)
+        assert not _coherent(d, 0, n)
+        assert _split(d, 0, n) == ((_bits(range(cut)) if first else 0), _bits(range(cut, n)))
     d = base.copy()
-    d[:, 0] = 0
-    assert _plan(d, 0, n) == (n, False, False)
-    d = base.copy()
-    d[:, 0] = np.linspace(0.01, 5.0, n)  # one sign, a wide spread
-    assert _plan(d, 0, n) == (n, False, False)
+    d[::3, 0] *= -1  # sides interleaved, as a tile's rows across a sign change give them
+    assert _split(d, 0, n) == (_bits(range(0, n, 3)), _bits(j for j in range(n) if j % 3))
+    zero = base.copy()
+    zero[:, 0] = 0
+    wide = base.copy()
+    wide[:, 0] = np.linspace(0.01, 5.0, n)  # one sign, a wide spread
+    for d in (zero, wide):
+        assert not _coherent(d, 0, n) and _split(d, 0, n) == (0, 0)
+    # closest_packet's own check: the refused lanes' outputs untouched
+    v, f = triangle_soup(50, seed=1)
+    bvh = bonsai_bvh.build(v, f, method="bonsais")
+    data = bvh._packed(8)
+    from bonsai_bvh.traversal.vector import ray_scratch
+    from bonsai_bvh.traversal.wide import stack_size
+    n_stack = stack_size(data.depth, 8)
+    o = np.zeros((n, 3), np.float32)
+    t0, t1 = np.zeros(n, np.float32), np.full(n, np.inf, np.float32)
+    scratch = ray_scratch.py_func(n_stack)
+    st_slot, o_near, o_far, *extra, lr = packet.packet_scratch.py_func(n_stack)
+    for d, ok in ((base, True), (zero, False), (wide, False), (-base, True)):
+        out = (np.full(n, 7, np.float32), np.full(n, 7, np.int32), np.full(n, 7, np.float32), np.full(n, 7, np.float32))
+        sel = run_lanes.py_func(0, n, lr)
+        st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = scratch
+        entries, _ = packet.closest_packet(data.nodes, data.blocks, 8, o, d, t0, t1, lr, sel, *out, st_node, st_cnt,
+                                           st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, *extra)
+        assert (entries >= 0) == ok
+        if not ok:
+            assert all((x == 7).all() for x in out)
+
+
+@njit(cache=False)
+def _cover(n, row):
+    """How often each ray is in a packet of ``packet_count(n, row)``, each packet's lane mask, the
+    number of tiles and the lanes without a ray that name one."""
+    n_tiles, per_row, tiled, n_packets = packet_count(n, row)
+    lr = np.empty(64, np.int64)
+    seen = np.zeros(n, np.int64)
+    masks = np.zeros(n_packets, np.int64)
+    stray = 0  # lanes without a ray that name one
+    for p in range(n_packets):
+        sel = packet_lanes(p, n, row, n_tiles, per_row, tiled, lr)
+        masks[p] = sel
+        for j in range(32):
+            if (sel >> j) & 1:
+                seen[lr[j]] += 1
+            elif lr[j] != -1:
+                stray += 1
+    return seen, masks, n_tiles, stray
+
+
+def test_row_width_finds_an_image_and_tiles_cover_every_ray_once():
+    """``packet.row_width`` finds a camera's row length (odd sizes, several cameras one after the
+    other) and refuses scattered rays, rows shorter than a tile, fewer than 4 rows and a single
+    row; the tiles and the runs after them (``packet_count``, ``packet_lanes``) hold every ray
+    exactly once, a tile's rows in its groups of 8."""
+    from bonsai_bvh.rays import Camera
+    from bonsai_bvh.traversal.packet import row_width
+
+    def cam(w, h, eye=(0, 15, -45), fov=8):
+        return Camera(eye=eye, target=(0, 2, 0), width=w, height=h, fov=fov).rays()[1]
+
+    for w, h in ((64, 48), (61, 23), (8, 9), (200, 4), (512, 7)):
+        assert row_width(cam(w, h)) == w, (w, h)
+    two = np.concatenate([cam(40, 12), cam(40, 12, eye=(30, 5, 30), fov=30)])
+    assert row_width(two) == 40
+    rng = np.random.default_rng(0)
+    assert row_width(rng.standard_normal((4000, 3)).astype(np.float32)) == 0
+    for w, h in ((7, 23), (64, 3), (3000, 1)):
+        assert row_width(cam(w, h)) == 0, (w, h)
+    same_dir = np.tile(np.float32([[0.1, 0.2, 1.0]]), (500, 1))
+    assert row_width(same_dir) == 0
+    for n, row in ((61 * 23, 61), (64 * 48, 64), (61 * 23 + 5, 61), (1000, 0), (40, 8)):
+        seen, masks, n_tiles, stray = _cover(n, row)
+        assert (seen == 1).all() and stray == 0, (n, row)
+        if row:
+            assert n_tiles == (n // row // 4) * -(-row // 8)
+            full = _bits(j for g in range(4) for j in range(8 * g, 8 * g + min(8, row)))
+            assert masks[0] == full
+        if row == 61:
+            assert masks[7] == _bits(j for g in range(4) for j in range(8 * g, 8 * g + 5))  # 61 = 7 x 8 + 5
+
+
+@pytest.mark.parametrize("method", ["bonsais", "sbvh"])
+def test_tiled_packets_give_the_single_ray_hits(method, monkeypatch):
+    """Images whose width is not a multiple of 8 nor their height of 4 (narrow last tiles, rows
+    left over for runs), traced in chunks of whole bands of rows (``traversal.CHUNK`` made small),
+    with per-ray intervals: the single-ray hits bit for bit, and brute force's faces."""
+    from bonsai_bvh import traversal
+    from bonsai_bvh.rays import Camera
+    from bonsai_bvh.traversal.packet import row_width
+
+    v, f = mixed_mesh(seed=4)
+    bvh = bonsai_bvh.build(v, f, method=method)
+    rng = np.random.default_rng(2)
+    for w, h, eye in ((61, 23, (0, 15, -45)), (37, 30, (30, 5, 30)), (64, 40, (0, 40, 0.01))):
+        o, d = Camera(eye=eye, target=(0, 2, 0), width=w, height=h, fov=8).rays()
+        assert row_width(d) == w
+        t_max = np.where(rng.random(len(o)) < 0.2, np.float32(30.0), np.float32(np.inf)).astype(np.float32)
+        for chunk in (1 << 16, 600):
+            monkeypatch.setattr(traversal, "CHUNK", chunk)
+            for kw in ({}, {"t_max": t_max}, {"t_min": np.float32(20.0)}):
+                a = bvh.intersect(o, d, width=8, packets=False, **kw)
+                b = bvh.intersect(o, d, width=8, packets=True, **kw)
+                for x, y in zip((a.t, a.face, a.u, a.v), (b.t, b.face, b.u, b.v)):
+                    np.testing.assert_array_equal(y, x)
+        np.testing.assert_array_equal(b.face, brute_force_closest(v, f, o, d)[1])
+        assert (b.face >= 0).mean() > 0.2
 
 
 def test_packets_auto_follows_the_rays_coherence():
@@ -312,13 +424,14 @@ def test_packets_that_do_not_pay_go_ray_by_ray():
     out = (np.empty(len(o), np.float32), np.empty(len(o), np.int32), np.empty(len(o), np.float32),
            np.empty(len(o), np.float32))
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch.py_func(n_stack)
-    st_slot, o_near, o_far, *extra = packet.packet_scratch.py_func(n_stack)
+    st_slot, o_near, o_far, *extra, lr = packet.packet_scratch.py_func(n_stack)
     t0, t1 = np.zeros(len(o), np.float32), np.full(len(o), np.inf, np.float32)
     pays = []
     for s in range(0, len(o), 32):
         if not _coherent(d, s, s + 32):  # the column where a direction component changes sign
             continue
-        entries, active = packet.closest_packet(data.nodes, data.blocks, 8, o, d, t0, t1, s, s + 32, *out, st_node,
+        sel = run_lanes.py_func(s, s + 32, lr)
+        entries, active = packet.closest_packet(data.nodes, data.blocks, 8, o, d, t0, t1, lr, sel, *out, st_node,
                                                 st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, *extra)
         pays.append(active >= packet.MIN_SHARED * entries)
         for x, y in zip((a.t, a.face, a.u, a.v), out):

@@ -96,9 +96,9 @@ class Hits:
         return face_normals(mesh, self.face, normalize)
 
 
-def _chunks(n: int):
-    for b in range(0, n, CHUNK):
-        yield b, min(n, b + CHUNK)
+def _chunks(n: int, step: int = CHUNK):
+    for b in range(0, n, step):
+        yield b, min(n, b + step)
 
 
 def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None, packets=False):
@@ -106,8 +106,10 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results;
     with ``packets`` and width 8, runs of 32 coherent rays are traced as packets, see
     ``traversal/packet.py``; ``packets="auto"``: when ``packet.coherent_share`` of the rays is
-    at least ``AUTO_PACKETS``). Returns ``(Hits, stats)`` where ``stats`` is an ``(n, 2)`` int32
-    array of node visits and triangle tests per ray (single-ray traversal), or None."""
+    at least ``AUTO_PACKETS``; rays laid out as an image's rows, ``packet.row_width``, go in tiles
+    of 8 x 4 pixels, each chunk a whole number of bands of 4 rows). Returns ``(Hits, stats)``
+    where ``stats`` is an ``(n, 2)`` int32 array of node visits and triangle tests per ray
+    (single-ray traversal), or None."""
     n = org.shape[0]
     out_t = np.empty(n, np.float32)
     out_f = np.empty(n, np.int32)
@@ -118,11 +120,14 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
     if isinstance(packets, str):  # "auto"
         packets = packed and not stats and data.width == 8 and n > 0 and packet.coherent_share(dirs, 64) >= AUTO_PACKETS
-    for b, e in _chunks(n):
+    packets = packed and packets and not stats and data.width == 8
+    row = packet.row_width(dirs) if packets else 0
+    band = packet.TILE_H * row
+    for b, e in _chunks(n, max(band, CHUNK // band * band) if row else CHUNK):
         args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
                 out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
-        if packed and packets and not stats and data.width == 8:
-            packet.closest_batch(data.nodes, data.blocks, data.width, *args)
+        if packets:
+            packet.closest_batch(data.nodes, data.blocks, data.width, *args, row)
         elif packed:
             vector.closest_batch(data.nodes, data.blocks, data.width, *args)
         else:

@@ -1,7 +1,14 @@
 """Packet traversal of packed wide BVHs for coherent rays (a camera's primary rays): closest hit.
 
-Up to ``PACKET`` consecutive rays are traced together when they are coherent (:func:`coherent`:
-every direction component of one sign across the packet, none zero, and their spread small).
+Up to ``PACKET`` rays are traced together when they are coherent (:func:`coherent`: every
+direction component of one sign across the packet, none zero, and their spread small). Rays laid
+out as an image's rows (:func:`row_width` finds the row length, as a camera gives them:
+``rays.Camera.rays``) go in tiles of ``TILE_W x TILE_H`` pixels, one row of the tile per group of
+8 lanes; other rays, and those after the last full band of ``TILE_H`` rows, in runs of ``PACKET``
+consecutive rays (:func:`packet_count`, :func:`packet_lanes`). A tile's rays share more boxes than
+a row's 32: packet entries 418K -> 352K on Crytek Sponza's 4 views of 512 x 512 pixels, and
+(bonsais, 2 threads, alternated rounds, same hits) 0.97 of the strips' time there, 0.95 on
+Conference, 0.99 on White Room and 0.89 on the Dragon.
 The packet descends the tree as one: a node's ``W`` children are tested against the packet's
 *interval bounds* (origins in ``[o_min, o_max]``, inverse directions in ``[i_min, i_max]`` per
 axis) in one vector pass, the entry of a child being the smallest product over the interval
@@ -22,10 +29,11 @@ hands the same lanes to the same float64 test; a group of mixed permutations, or
 few active rays for the leaf's triangles (``2 cnt > 3 active blocks``), tests ray by ray with
 ``vector.leaf_closest``. The hits are therefore those of the single-ray tracer, bit for bit.
 
-A run of 32 whose rays change direction signs (the image's middle column) is traced as the two
-runs on either side of the first change (:func:`sign_change`) when they are coherent and at least
-``MIN_RUN`` long (Crytek Sponza x1.03, Conference x1.06). An incoherent packet is traced ray by
-ray (``vector.closest_one``), and so are the ``RETRY``
+A packet whose rays change direction signs (the image's middle column or row) is traced as its
+two sides (:func:`sign_split`: the rays with its first ray's signs, and the rest) when they are
+coherent and have at least ``MIN_RUN`` rays (for runs of 32: Crytek Sponza x1.03, Conference
+x1.06). ``closest_packet`` decides coherence as it sets its rays up, from the same numbers. An
+incoherent packet is traced ray by ray (``vector.closest_one``), and so are the ``RETRY``
 packets after one that did not pay (its boxes entered by fewer than ``MIN_SHARED`` of its rays on
 average), so the choice is automatic and per packet once ``intersect(..., packets=True)`` asks for
 packets (or ``"auto"`` chooses them). Measured (bonsais, width 8, 2 threads, the 4 views of 512 x 512 primary rays of
@@ -56,8 +64,8 @@ from ..kernels.simd import (ctz, le_mask, load8f, load_splat8f, popcount, splat8
                             vselect, vsub)
 from .triangle import F0, pick, ray_setup
 from . import vector
-from .vector import (DOWN, F32_INF, UP, block_depth, closest_one, edge_functions, lane_scalar, leaf_closest, leaf_rows,
-                     near_far, order_children, ray_scratch)
+from .vector import (DOWN, F32_INF, UP, block_depth, closer, closest_one, edge_functions, lane_scalar, leaf_closest,
+                     leaf_rows, near_far, order_children, ray_scratch)
 from .wide import MARGIN, store_hit, widen
 
 PACKET = 32
@@ -73,6 +81,17 @@ MIN_RUN = 8
 SPREAD = np.float32(0.12)
 """A packet is coherent when, per axis, its unit directions differ by at most this much (about
 7 degrees): wider packets enter too many boxes that few of their rays need."""
+TILE_W = 8
+"""Columns of a tile of an image's rays (:func:`row_width`): one group of 8 lanes per row."""
+TILE_H = PACKET // TILE_W
+"""Rows of a tile: a packet is a tile of ``TILE_W x TILE_H`` pixels."""
+JUMP = 4.0
+"""A step between two consecutive rays' directions more than this many times the steps beside it
+is a change of row (:func:`row_width`)."""
+N_CHECKS = 16
+"""Rows at whose start :func:`row_width` confirms the row length."""
+MAX_ROW = 1 << 16
+"""The longest row :func:`row_width` looks for."""
 LANES = 64
 """Lanes of each row of the packet's SoA scratch (``PACKET`` rounded up to a multiple of 8 fits)."""
 R_TMIN, R_CULL, R_OKX, R_SX, R_TMAX = 6, 7, 8, 11, 14
@@ -83,32 +102,48 @@ N_ROWS = 15
 
 
 @inline
-def coherent(dirs, b, e):
-    """Whether rays ``[b, e)`` may be traced as a packet: each direction component has one strict
-    sign over the packet (no zero, so every inverse is finite and of one sign) and the unit
-    directions spread by at most ``SPREAD`` per axis."""
-    sgn = np.empty(3, np.int64)
+def run_lanes(b, e, lr):
+    """Lanes ``0 .. e - b - 1`` of ``lr`` (lane -> ray) hold rays ``b .. e - 1`` (at most ``PACKET``),
+    the others -1; returns the bit mask of those lanes."""
+    for j in range(PACKET):
+        lr[j] = b + j if j < e - b else -1
+    return (np.int64(1) << (e - b)) - 1
+
+
+@inline
+def _unit(x, y, z):
+    """The unit direction of ``(x, y, z)`` (one square root, one division)."""
+    r = np.float32(1.0) / np.sqrt(x * x + y * y + z * z)
+    return x * r, y * r, z * r
+
+
+TINY = np.float32(1e-18)
+"""A packet's unit directions are larger than this in every component, so that every inverse is
+finite and of moderate size for the interval bounds."""
+
+
+@inline
+def coherent(dirs, lr, sel):
+    """Whether the rays of the lanes in ``sel`` (ray ``lr[j]`` in lane ``j``) may be traced as a
+    packet: each direction component has one strict sign over them (no zero, so every inverse is
+    finite and of one sign) and their unit directions (:func:`_unit`) exceed ``TINY`` in every
+    component and spread by at most ``SPREAD`` per axis. ``closest_packet`` decides the same from
+    the same numbers as it sets its rays up."""
     lo = np.full(3, np.float32(np.inf))
     hi = np.full(3, np.float32(-np.inf))
-    for i in range(b, e):
-        x, y, z = dirs[i, 0], dirs[i, 1], dirs[i, 2]
-        n = np.sqrt(x * x + y * y + z * z)
+    m = sel
+    while m != 0:
+        i = lr[ctz(m)]
+        m &= m - 1
+        u3 = _unit(dirs[i, 0], dirs[i, 1], dirs[i, 2])
         for a in range(3):
-            c = dirs[i, a]
-            s = 1 if c > F0 else (-1 if c < F0 else 0)
-            if s == 0:
-                return False
-            if i == b:
-                sgn[a] = s
-            elif s != sgn[a]:
-                return False
-            u = c / n
-            if not abs(u) > np.float32(1e-18):  # 1 / c must be finite for the interval bounds
+            u = u3[a]
+            if not abs(u) > TINY:
                 return False
             lo[a] = min(lo[a], u)
             hi[a] = max(hi[a], u)
     for a in range(3):
-        if hi[a] - lo[a] > SPREAD:
+        if not (lo[a] > F0 or hi[a] < F0) or hi[a] - lo[a] > SPREAD:
             return False
     return True
 
@@ -122,43 +157,122 @@ def coherent_share(dirs, n_samples):
     n_runs = (n + PACKET - 1) // PACKET
     k = max(1, n_samples)
     step = max(1, (n_runs + k - 1) // k)
+    lr = np.empty(PACKET, np.int64)
     hits = 0
     tried = 0
     for r in range(0, n_runs, step):
         b = r * PACKET
         tried += 1
-        if coherent(dirs, b, min(n, b + PACKET)):
+        if coherent(dirs, lr, run_lanes(b, min(n, b + PACKET), lr)):
             hits += 1
     return hits / max(1, tried)
 
 
 @inline
-def sign_change(dirs, b, e):
-    """The first ray of ``(b, e)`` whose direction differs from ray ``b``'s in the sign of a
-    component (zero counting as a sign of its own); ``e`` if none does."""
-    s0 = np.sign(dirs[b, 0])
-    s1 = np.sign(dirs[b, 1])
-    s2 = np.sign(dirs[b, 2])
-    for i in range(b + 1, e):
-        if np.sign(dirs[i, 0]) != s0 or np.sign(dirs[i, 1]) != s1 or np.sign(dirs[i, 2]) != s2:
-            return i
-    return e
+def _step(dirs, i):
+    """How far ray ``i + 1``'s direction is from ray ``i``'s (L1, float64)."""
+    s = 0.0
+    for a in range(3):
+        s += abs(np.float64(dirs[i + 1, a]) - np.float64(dirs[i, a]))
+    return s
 
 
 @inline
-def plan_run(dirs, b, e):
-    """How the run of rays ``[b, e)`` is traced: ``(q, first, second)``, where the run is cut at
-    ``q`` (``e``: not cut) and ``first`` / ``second`` say whether ``[b, q)`` / ``[q, e)`` go as
-    packets (else ray by ray). A :func:`coherent` run is one packet; otherwise it is cut at its
-    first change of a direction sign (:func:`sign_change`: the image's middle column), and each
-    side is a packet when it is coherent and at least ``MIN_RUN`` long. A run that is incoherent
-    without a change of sign (a zero component, a wide spread) goes ray by ray."""
-    if coherent(dirs, b, e):
-        return e, True, False
-    q = sign_change(dirs, b, e)
-    first = q < e and q - b >= MIN_RUN and coherent(dirs, b, q)
-    second = e - q >= MIN_RUN and coherent(dirs, q, e)
-    return q, first, second
+def _row_break(dirs, i):
+    """Whether the step from ray ``i`` to ``i + 1`` is a jump: more than ``JUMP`` times the steps
+    on either side of it (``1 <= i <= n - 3``)."""
+    return _step(dirs, i) > JUMP * max(_step(dirs, i - 1), _step(dirs, i + 1))
+
+
+@kernel
+def row_width(dirs):
+    """The row length ``W`` of rays laid out as an image in row-major order (a camera's rays,
+    ``rays.Camera.rays``), or 0 when they do not look like one. ``W`` is where the directions
+    first jump (:func:`_row_break`: the step from one row's last pixel to the next row's first is
+    about ``W`` pixels long), confirmed at the first pixel of ``N_CHECKS`` rows spread over the
+    rays; at least ``TILE_W``, at most ``MAX_ROW`` and with ``TILE_H`` rows or more. Only the tracing's speed depends on
+    it (tiles of ``TILE_W x TILE_H`` pixels make packets), never its results."""
+    n = dirs.shape[0]
+    w = 0
+    for i in range(1, min(n - 2, MAX_ROW)):
+        if _step(dirs, i - 1) > 0.0 and _row_break(dirs, i):
+            w = i + 1
+            break
+    if w < TILE_W or n < TILE_H * w:
+        return 0
+    rows = n // w
+    for k in range(1, N_CHECKS + 1):
+        r = max(1, k * (rows - 1) // N_CHECKS)
+        if r * w + 1 >= n - 1 or not _row_break(dirs, r * w - 1):
+            return 0
+    return w
+
+
+@inline
+def packet_count(n, row):
+    """How ``n`` rays are cut into packets: ``(n_tiles, per_row, tiled, n_packets)``. With rows of
+    ``row`` rays (:func:`row_width`; 0: none), each band of ``TILE_H`` rows is cut into ``per_row``
+    tiles of ``TILE_W`` columns (the last one narrower when ``row`` is not a multiple), ``n_tiles``
+    in all, covering the first ``tiled`` rays; the rest, and all rays when ``row`` is 0, go in runs
+    of ``PACKET`` consecutive rays."""
+    per_row = (row + TILE_W - 1) // TILE_W if row > 0 else 0
+    bands = n // row // TILE_H if row > 0 else 0
+    tiled = bands * TILE_H * row
+    n_tiles = bands * per_row
+    return n_tiles, per_row, tiled, n_tiles + (n - tiled + PACKET - 1) // PACKET
+
+
+@inline
+def packet_lanes(p, n, row, n_tiles, per_row, tiled, lr):
+    """Packet ``p``'s rays (see :func:`packet_count`) into ``lr`` (lane -> ray, -1 for none); returns
+    the bit mask of its lanes. A tile's row ``g`` fills the lanes of group ``g`` (``8 g ..``), so that
+    a group of 8 is 8 neighbouring pixels of one row."""
+    if p >= n_tiles:
+        b = tiled + (p - n_tiles) * PACKET
+        return run_lanes(b, min(n, b + PACKET), lr)
+    band = p // per_row
+    x0 = TILE_W * (p - band * per_row)
+    wl = min(TILE_W, row - x0)
+    sel = np.int64(0)
+    for g in range(TILE_H):
+        r0 = (TILE_H * band + g) * row + x0
+        for c in range(TILE_W):
+            j = 8 * g + c
+            if c < wl:
+                lr[j] = r0 + c
+                sel |= np.int64(1) << j
+            else:
+                lr[j] = -1
+    return sel
+
+
+@inline
+def _same_signs(dirs, i, k):
+    return (np.sign(dirs[i, 0]) == np.sign(dirs[k, 0]) and np.sign(dirs[i, 1]) == np.sign(dirs[k, 1])
+            and np.sign(dirs[i, 2]) == np.sign(dirs[k, 2]))
+
+
+@inline
+def sign_split(lr, sel, dirs):
+    """The lanes ``sel`` of a packet that is not :func:`coherent`, split by the direction signs of
+    their first ray (zero counting as a sign of its own: the image's middle column or row, where a
+    component changes sign): ``(a, c)``, the lanes that share them and the rest, each 0 when it
+    has fewer than ``MIN_RUN`` rays, and ``a`` 0 when it is all of ``sel`` (one sign pattern, so a
+    zero component or a wide spread: ray by ray). Each side is then tried as a packet."""
+    k = lr[ctz(sel)]
+    a = np.int64(0)
+    m = sel
+    while m != 0:
+        j = ctz(m)
+        m &= m - 1
+        if _same_signs(dirs, lr[j], k):
+            a |= np.int64(1) << j
+    c = sel & ~a
+    if popcount(a) < MIN_RUN or c == 0:
+        a = np.int64(0)
+    if popcount(c) < MIN_RUN:
+        c = np.int64(0)
+    return a, c
 
 
 @inline
@@ -225,10 +339,9 @@ def _hmax8(x):
 
 @inline
 def _take_hit(j, i, t, f, u, v, best, out_face, out_u, out_v, rays):
-    """Ray ``j`` of the packet (ray ``i``) found ``(t, f, u, v)``: kept when it beats the ray's best
-    hit, smaller ``t`` first, then the smaller face id (``vector.leaf_closest``'s rule)."""
-    bf = out_face[i]
-    if t < best[j] or bf < 0 or (t == best[j] and f < bf):
+    """The ray in lane ``j`` (ray ``i``) found ``(t, f, u, v)``: kept when it is ``vector.closer``
+    than the ray's best hit, whose cull row then shrinks."""
+    if closer(t, f, best[j], out_face[i]):
         best[j] = t
         out_face[i] = f
         out_u[i] = u
@@ -237,15 +350,15 @@ def _take_hit(j, i, t, f, u, v, best, out_face, out_u, out_v, rays):
 
 
 @inline
-def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky, kz, best, out_face, out_u, out_v):
-    """The leaf of ``cnt`` triangles from block ``first`` against the rays of group ``g`` (rays
-    ``8 g .. 8 g + 7`` of the packet starting at ray ``b``) whose bit is set in ``m``, one triangle
+def leaf_group8(blocks, first, cnt, rk, rays, g, m, lr, kx, ky, kz, best, out_face, out_u, out_v):
+    """The leaf of ``cnt`` triangles from block ``first`` against the rays of group ``g`` (lanes
+    ``8 g .. 8 g + 7`` of the packet's scratch ``rays``) whose bit is set in ``m``, one triangle
     at a time with the rays in the lanes. Every ray of the group has the permutation ``kx, ky, kz``
     (``rk`` its rows, ``vector.leaf_rows``): then each lane computes what the single-ray block test
     computes in that triangle's lane for that ray alone, with the same functions
     (``vector.edge_functions`` and ``block_depth``, here on 8 lanes), so the hits are the
     single-ray ones bit for bit; lanes that float32 cannot decide go to ``vector.lane_scalar`` as
-    there. The rays' best hits (and cull rows) are updated."""
+    there. The rays' best hits (and cull rows) are updated; ray ``lr[j]`` is in lane ``j``."""
     k = 8 * g
     ox8 = load8f(rays, R_OKX * LANES + k)
     oy8 = load8f(rays, (R_OKX + 1) * LANES + k)
@@ -280,28 +393,33 @@ def leaf_group8(blocks, first, cnt, rk, rays, g, m, b, org, t_min, t_max, kx, ky
                 q = ctz(special)
                 special &= special - 1
                 j = k + q
-                i = b + j
-                h, ts, us, vs = lane_scalar(blocks, blk, lane, org[i, 0], org[i, 1], org[i, 2], kx, ky, kz,
-                                            rays[R_SX * LANES + j], rays[(R_SX + 1) * LANES + j],
-                                            rays[(R_SX + 2) * LANES + j], t_min[i], t_max[i])
+                h, ts, us, vs = lane_scalar(blocks, blk, lane, rays[j], rays[LANES + j], rays[2 * LANES + j], kx, ky,
+                                            kz, rays[R_SX * LANES + j], rays[(R_SX + 1) * LANES + j],
+                                            rays[(R_SX + 2) * LANES + j], rays[R_TMIN * LANES + j],
+                                            rays[R_TMAX * LANES + j])
                 if h:
-                    _take_hit(j, i, ts, f, us, vs, best, out_face, out_u, out_v, rays)
+                    _take_hit(j, lr[j], ts, f, us, vs, best, out_face, out_u, out_v, rays)
             while ok != 0:
                 q = ctz(ok)
                 ok &= ok - 1
-                _take_hit(k + q, b + k + q, vget(t, q), f, vget(uu, q), vget(vv, q), best, out_face, out_u, out_v,
+                _take_hit(k + q, lr[k + q], vget(t, q), f, vget(uu, q), vget(vv, q), best, out_face, out_u, out_v,
                           rays)
 
 
 @kernel
-def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, out_face, out_u, out_v,
+def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, lr, sel, out_t, out_face, out_u, out_v,
                    st_node, st_cnt, st_slot, st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
                    act, st_act):
-    """Trace rays ``[b, e)`` (coherent, at most ``PACKET``) as one packet; writes their hits.
-    Returns ``(entries, active)``: the entries the packet visited and, summed over them, the
-    rays that entered each (their ratio over ``e - b`` is the packet's use of its lanes)."""
-    n_rays = e - b
-    n_groups = (n_rays + 7) // 8
+    """Trace the rays of the lanes ``sel`` (a bit mask over the ``PACKET`` lanes, ray ``lr[j]`` in
+    lane ``j``) as one packet; writes their hits. Returns ``(entries, active)``: the entries the
+    packet visited and, summed over them, the rays that entered each (their ratio over the
+    packet's rays is its use of its lanes); ``(-1, 0)``, having written nothing, when the rays are
+    not :func:`coherent` (decided from the numbers the setup computes anyway)."""
+    n_groups = 0  # up to the last group with a ray (a count known only at run time: a constant
+    m = sel  # would have every loop over the groups unrolled, leaf tests and all, 10 % slower)
+    while m != 0:
+        n_groups += 1
+        m >>= 8
     stride = nodes.shape[1]
     ints = nodes.view(np.int32)
     # the packet's rays in SoA scratch (rows R_*) and its bounds
@@ -311,9 +429,29 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         pb[4 * a + 2] = np.float32(np.inf)
         pb[4 * a + 3] = np.float32(-np.inf)
     lo_t = np.float32(np.inf)
-    for j in range(n_rays):
-        i = b + j
-        ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+    ok = True
+    ulo0 = ulo1 = ulo2 = np.float32(np.inf)  # the unit directions' spread (coherent)
+    uhi0 = uhi1 = uhi2 = np.float32(-np.inf)
+    if sel != (np.int64(1) << PACKET) - 1:  # lanes without a ray: an empty interval
+        for j in range(PACKET):
+            if (sel >> j) & 1 == 0:
+                for a in range(N_ROWS):
+                    rays[a * LANES + j] = np.float32(0.0)
+                rays[R_TMIN * LANES + j] = np.float32(np.inf)
+                rays[R_CULL * LANES + j] = np.float32(-np.inf)
+                rays[R_TMAX * LANES + j] = np.float32(-np.inf)
+    m = sel
+    while m != 0:
+        j = ctz(m)
+        m &= m - 1
+        i = lr[j]
+        x, y, z = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(x, y, z)
+        ux, uy, uz = _unit(x, y, z)
+        ok = ok and abs(ux) > TINY and abs(uy) > TINY and abs(uz) > TINY
+        ulo0, uhi0 = min(ulo0, ux), max(uhi0, ux)
+        ulo1, uhi1 = min(ulo1, uy), max(uhi1, uy)
+        ulo2, uhi2 = min(ulo2, uz), max(uhi2, uz)
         o3 = (org[i, 0], org[i, 1], org[i, 2])
         i3 = (ix, iy, iz)
         for a in range(3):
@@ -337,36 +475,50 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         rkk[j, 2] = kz
         lo_t = min(lo_t, t_min[i])
         best[j] = t_max[i]
+    for lo, hi in ((ulo0, uhi0), (ulo1, uhi1), (ulo2, uhi2)):  # one strict sign per axis, a small spread
+        ok = ok and (lo > F0 or hi < F0) and hi - lo <= SPREAD
+    if not ok:
+        return -1, 0
+    m = sel
+    while m != 0:
+        j = ctz(m)
+        m &= m - 1
+        i = lr[j]
         out_face[i] = -1
         out_t[i] = np.float32(np.inf)
         out_u[i] = F0
         out_v[i] = F0
-    for j in range(n_rays, 8 * n_groups):  # lanes past the packet in its last group: an empty interval
-        for a in range(N_ROWS):
-            rays[a * LANES + j] = np.float32(0.0)
-        rays[R_TMIN * LANES + j] = np.float32(np.inf)
-        rays[R_CULL * LANES + j] = np.float32(-np.inf)
-        rays[R_TMAX * LANES + j] = np.float32(-np.inf)
     # a group whose rays share one permutation tests leaves with its rays in the lanes: the
-    # permutation's leaf rows, or grk[g, 0] = -1 (the group's rays test leaves one by one)
+    # permutation's leaf rows and kx, ky, kz (grk[g, 9:12]), or grk[g, 0] = -1 (the group's rays
+    # test leaves one by one)
     for g in range(n_groups):
-        j0 = 8 * g
+        m = (sel >> (8 * g)) & 255
+        if m == 0:
+            grk[g, 0] = -1
+            continue
+        j0 = 8 * g + ctz(m)
+        m &= m - 1
         same = True
-        for j in range(j0 + 1, min(n_rays, j0 + 8)):
+        while m != 0:
+            j = 8 * g + ctz(m)
+            m &= m - 1
             if rkk[j, 0] != rkk[j0, 0] or rkk[j, 1] != rkk[j0, 1] or rkk[j, 2] != rkk[j0, 2]:
                 same = False
         if same:
             leaf_rows(rkk[j0, 0], rkk[j0, 1], rkk[j0, 2], rk)
             for r in range(9):
                 grk[g, r] = rk[r]
+            for r in range(3):
+                grk[g, 9 + r] = rkk[j0, r]
         else:
             grk[g, 0] = -1
     # the direction signs are the same for every ray: the near / far rows of the first serve all
-    ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dirs[b, 0], dirs[b, 1], dirs[b, 2])
+    i = lr[ctz(sel)]
+    ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(dirs[i, 0], dirs[i, 1], dirs[i, 2])
     o_near[0], o_near[1], o_near[2], o_far[0], o_far[1], o_far[2] = near_far(width, ix, iy, iz)
     cull = np.float32(-np.inf)
-    for j in range(n_rays):
-        cull = max(cull, rays[R_CULL * LANES + j])
+    for j in range(PACKET):
+        cull = max(cull, rays[R_CULL * LANES + j])  # empty lanes hold -inf
     cur = 0
     cnt = 0
     sp = 0
@@ -378,7 +530,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
     # the entry's parent's active rays, bit j for ray j: a ray outside a box is outside the boxes
     # within it (the slab test is monotone in the bounds, and the rays' cull rows only shrink), so
     # only those rays are tested, as the single-ray tracer reaches a child through its parent only
-    pact = (np.int64(1) << n_rays) - 1 if n_rays < 64 else np.int64(-1)
+    pact = sel
     ninf8 = splat8f(np.float32(-np.inf))
     while True:
         # the rays that enter this entry's box, each within its own interval and best hit
@@ -423,22 +575,22 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
                 if m == 0:
                     continue
                 if grk[g, 0] >= 0 and 2 * cnt <= 3 * popcount(m) * ((cnt + 3) // 4):
-                    j0 = 8 * g
-                    leaf_group8(blocks, cur, cnt, grk[g], rays, g, m, b, org, t_min, t_max, rkk[j0, 0], rkk[j0, 1],
-                                rkk[j0, 2], best, out_face, out_u, out_v)
+                    leaf_group8(blocks, cur, cnt, grk[g], rays, g, m, lr, grk[g, 9], grk[g, 10], grk[g, 11], best,
+                                out_face, out_u, out_v)
                     continue
                 while m != 0:
                     j = 8 * g + ctz(m)
                     m &= m - 1
-                    i = b + j
+                    i = lr[j]
                     kx1, ky1, kz1 = rkk[j, 0], rkk[j, 1], rkk[j, 2]
                     leaf_rows(kx1, ky1, kz1, rk)
-                    bt, bf, bu, bv = leaf_closest(blocks, cur, cnt, rk, org[i, 0], org[i, 1], org[i, 2],
+                    bt, bf, bu, bv = leaf_closest(blocks, cur, cnt, rk, rays[j], rays[LANES + j], rays[2 * LANES + j],
                                                   rays[R_OKX * LANES + j], rays[(R_OKX + 1) * LANES + j],
                                                   rays[(R_OKX + 2) * LANES + j], kx1, ky1, kz1,
                                                   rays[R_SX * LANES + j], rays[(R_SX + 1) * LANES + j],
-                                                  rays[(R_SX + 2) * LANES + j], t_min[i], t_max[i], best[j],
-                                                  out_face[i], out_u[i], out_v[i])
+                                                  rays[(R_SX + 2) * LANES + j], rays[R_TMIN * LANES + j],
+                                                  rays[R_TMAX * LANES + j], best[j], out_face[i],
+                                                  out_u[i], out_v[i])
                     if bf >= 0:
                         best[j] = bt
                         out_face[i] = bf
@@ -461,8 +613,11 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
         cnt = st_cnt[sp]
         slot = st_slot[sp]
         pact = st_act[sp]
-    for j in range(n_rays):
-        i = b + j
+    m = sel  # the hits, written once
+    while m != 0:
+        j = ctz(m)
+        m &= m - 1
+        i = lr[j]
         if out_face[i] >= 0:
             out_t[i] = best[j]
     return entries, active
@@ -472,13 +627,14 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, b, e, out_t, o
 def packet_scratch(n_stack):
     """What ``closest_packet`` needs beyond ``vector.ray_scratch``: the stack's slot ids, the near /
     far row offsets (3 each), the packet's rays in SoA (``N_ROWS`` rows of ``LANES``), its bounds
-    (12), the rays' best ``t`` (``LANES``), their permutations ``kx, ky, kz`` (``LANES`` x 3), the
-    leaf rows of each group of 8 (8 x 9), the active masks of the groups (8) and the stack's
-    entries' active rays (bit masks)."""
+    (12), the rays' best ``t`` (``LANES``), their permutations ``kx, ky, kz``
+    (``LANES`` x 3), the leaf rows and permutation of each group of 8 (8 x 12), the active masks of
+    the groups (8), the stack's entries' active rays (bit masks) and the packet's rays by lane
+    (``LANES``)."""
     return (np.empty(n_stack, np.int32), np.empty(3, np.int64), np.empty(3, np.int64),
             np.empty(N_ROWS * LANES, np.float32), np.empty(12, np.float32), np.empty(LANES, np.float32),
-            np.empty((LANES, 3), np.int64), np.empty((LANES // 8, 9), np.int64), np.empty(LANES // 8, np.int64),
-            np.empty(n_stack, np.int64))
+            np.empty((LANES, 3), np.int64), np.empty((LANES // 8, 12), np.int64), np.empty(LANES // 8, np.int64),
+            np.empty(n_stack, np.int64), np.empty(LANES, np.int64))
 
 
 @inline
@@ -490,63 +646,69 @@ def group_size(block):
 
 @batch_kernel
 def closest_worker(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face, out_u,
-                   out_v, out_stats):
+                   out_v, out_stats, row):
     """One worker of ``closest_batch``: groups of packets taken from ``counter`` until none is left
     (``width`` is the literal 8)."""
     n = org.shape[0]
-    n_packets = (n + PACKET - 1) // PACKET
+    n_tiles, per_row, tiled, n_packets = packet_count(n, row)
     per = group_size(block)
     n_g = (n_packets + per - 1) // per
     st_node, st_cnt, st_t, dist, hd, hc, hn, hs, rk = ray_scratch(n_stack)
-    st_slot, o_near, o_far, rays, pb, best, rkk, grk, act, st_act = packet_scratch(n_stack)
+    st_slot, o_near, o_far, rays, pb, best, rkk, grk, act, st_act, lr = packet_scratch(n_stack)
     while True:
         g = next_task(counter, n_g)
         if g < 0:
             break
-        wait = 0  # runs to trace ray by ray before the next try as a packet
+        wait = 0  # packets to trace ray by ray before the next try as a packet
         for p in range(g * per, min(n_packets, (g + 1) * per)):
-            b = p * PACKET
-            e = min(n, b + PACKET)
+            sel = packet_lanes(p, n, row, n_tiles, per_row, tiled, lr)
+            rest = sel  # the lanes left to trace ray by ray
+            bad = False
             if wait > 0:
-                q, first, second = e, False, False
                 wait -= 1
             else:
-                q, first, second = plan_run(dirs, b, e)
-            bad = False
-            for half in range(2):
-                rb = b if half == 0 else q
-                re = q if half == 0 else e
-                if (first if half == 0 else second) and not bad:
-                    entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, rb, re, out_t,
-                                                     out_face, out_u, out_v, st_node, st_cnt, st_slot, st_t, dist,
-                                                     hd, hc, hn, hs, o_near, o_far, rk, rays, pb, best, rkk, grk,
-                                                     act, st_act)
-                    bad = active < MIN_SHARED * entries  # too few rays per box for the packet to pay
-                    continue
-                for i in range(rb, re):  # ray by ray, as vector.closest_worker
-                    t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
-                                                       dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
-                                                       st_cnt, st_t, dist, hd, hc, hn, hs, rk)
-                    store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
+                sides = (sel, np.int64(0))  # the whole packet; if it is not coherent, its two sides
+                for attempt in range(2):
+                    for side in sides:
+                        if side != 0 and not bad:
+                            entries, active = closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, lr, side,
+                                                             out_t, out_face, out_u, out_v, st_node, st_cnt, st_slot,
+                                                             st_t, dist, hd, hc, hn, hs, o_near, o_far, rk, rays, pb,
+                                                             best, rkk, grk, act, st_act)
+                            if entries >= 0:
+                                rest &= ~side
+                                bad = active < MIN_SHARED * entries  # too few rays per box for the packet to pay
+                    if rest != sel:
+                        break
+                    sides = sign_split(lr, sel, dirs)
+            while rest != 0:  # ray by ray, as vector.closest_worker
+                i = lr[ctz(rest)]
+                rest &= rest - 1
+                t, f, u, v, vis, tst = closest_one(nodes, blocks, width, org[i, 0], org[i, 1], org[i, 2],
+                                                   dirs[i, 0], dirs[i, 1], dirs[i, 2], t_min[i], t_max[i], st_node,
+                                                   st_cnt, st_t, dist, hd, hc, hn, hs, rk)
+                store_hit(i, t, f, u, v, vis, tst, out_t, out_face, out_u, out_v, out_stats)
             if bad:
                 wait = RETRY
 
 
 @parallel_kernel
 def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block, out_t, out_face, out_u, out_v,
-                  out_stats):
-    """Closest hits of every ray: groups of packets of ``PACKET`` consecutive rays, taken in
-    turn by the ``prange`` workers (``closest_worker``, the scratch allocated once per worker),
-    each packet traced as a packet when :func:`coherent`, else ray by ray
-    (``vector.closest_one``). The signature is ``vector.closest_batch``'s (``out_stats`` unused:
-    no work counts)."""
-    n_packets = (org.shape[0] + PACKET - 1) // PACKET
+                  out_stats, row):
+    """Closest hits of every ray: packets (:func:`packet_count`: tiles of ``TILE_W x TILE_H`` pixels
+    of rays laid out in rows of ``row``, :func:`row_width`; else, and after the last full band of
+    rows, runs of ``PACKET`` consecutive rays), taken in groups by the ``prange`` workers
+    (``closest_worker``, the scratch allocated once per worker), each traced as one packet, or as
+    its two sides (:func:`sign_split`) when it is not coherent, the other rays one by one
+    (``vector.closest_one``). The signature is
+    ``vector.closest_batch``'s (``out_stats`` unused: no work counts) and ``row``."""
+    n_packets = packet_count(org.shape[0], row)[3]
     per = group_size(block)
     counter = new_counter()
     for _w in prange(workers((n_packets + per - 1) // per)):
         if width == 8:
             closest_worker(nodes, blocks, 8, org, dirs, t_min, t_max, n_stack, block, counter, out_t, out_face,
-                           out_u, out_v, out_stats)
+                           out_u, out_v, out_stats, row)
         else:  # packets are 8-wide: 4-wide nodes are traced ray by ray
             vector.closest_worker(nodes, blocks, 4, org, dirs, t_min, t_max, n_stack, block, counter, out_t,
                                   out_face, out_u, out_v, out_stats)

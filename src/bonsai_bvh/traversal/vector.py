@@ -198,6 +198,14 @@ def leaf_rows(kx, ky, kz, rk):
 
 
 @inline
+def closer(t, f, best_t, best_f):
+    """Whether hit ``(t, f)`` replaces the best one so far ``(best_t, best_f)`` (``best_f < 0``:
+    none yet): the smaller ``t``, and of equal ones the smaller face id, so that the answer does not
+    depend on the order in which the triangles are tested (brute force's rule)."""
+    return t < best_t or best_f < 0 or (t == best_t and f < best_f)
+
+
+@inline
 def leaf_closest(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, sx, sy, sz, t_min, t_max,
                  best_t, best_f, best_u, best_v):
     """The leaf of ``cnt`` triangles from block ``first``: the best hit so far updated."""
@@ -217,14 +225,14 @@ def leaf_closest(blocks, first, cnt, rk, ox, oy, oz, okx, oky, okz, kx, ky, kz, 
             h, ts, us, vs = lane_scalar(blocks, blk, lane, ox, oy, oz, kx, ky, kz, sx, sy, sz, t_min, t_max)
             if h:
                 f = bints[blk, 36 + lane]
-                if ts < best_t or best_f < 0 or (ts == best_t and f < best_f):
+                if closer(ts, f, best_t, best_f):
                     best_t, best_f, best_u, best_v = ts, f, us, vs
         while ok != 0:
             lane = ctz(ok)
             ok &= ok - 1
             ts = vget(t, lane)
             f = bints[blk, 36 + lane]
-            if ts < best_t or best_f < 0 or (ts == best_t and f < best_f):
+            if closer(ts, f, best_t, best_f):
                 best_t, best_f, best_u, best_v = ts, f, vget(u, lane), vget(v, lane)
     return best_t, best_f, best_u, best_v
 
