@@ -191,11 +191,13 @@ class BVH:
             The SIMD tracer (widths 4 and 8, the default) or the scalar reference (any width);
             the results do not depend on it.
         packets : {"auto", True, False}
-            With the SIMD tracer at width 8, trace each run of 32 consecutive rays that are
-            coherent (directions of one sign per axis, within about 7 degrees of each other: a
-            camera's rays in row order) as one packet (``traversal/packet.py``); the others, and
-            the 8 runs after a packet whose boxes were entered by fewer than 8 of its rays on
-            average, ray by ray. Same results either way. ``"auto"`` (the default) uses packets
+            With the SIMD tracer at width 8, trace 32 rays that are coherent (directions of one
+            sign per axis, within about 7 degrees of each other) as one packet
+            (``traversal/packet.py``): tiles of 8 x 4 pixels when the rays are an image's rows
+            (a camera's rays in row order, as ``Camera.rays`` gives them; the row length is found
+            from the directions, ``packet.row_width``), else runs of 32 consecutive rays; the
+            others, and the 8 packets after one whose boxes were entered by fewer than 8 of its
+            rays on average, ray by ray. Same results either way. ``"auto"`` (the default) uses packets
             when at least half of 64 runs of 32 sampled across the rays are coherent
             (``packet.coherent_share``): camera rays in row order, not the bounces of a path
             tracer. Measured on the primary rays of the benchmark's 14 scenes: 0.90 to 1.48

@@ -177,7 +177,7 @@ def _trace_ours(bvh, rays, threads, repeats, pace=None):
                                lambda: pace.intersect(o, d, threads=threads)),
                    "any": (lambda: bvh.occluded(o, d, t_max=tmax, n_threads=threads),
                            lambda: pace.occluded(o, d, tmax, threads=threads))}
-        if name == "primary":  # camera rays in row order: the packet tracer's case
+        if name == "primary":  # camera rays in row order: the packet tracer's case (tiles of 8 x 4 pixels)
             queries["closest_packet"] = (lambda: bvh.intersect(o, d, t_max=tmax, n_threads=threads, packets=True),
                                          queries["closest"][1])
         out[name] = {**work, "_hits": (hits.t, hits.face), "_occ": occ}

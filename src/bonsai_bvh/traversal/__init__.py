@@ -104,7 +104,7 @@ def _chunks(n: int, step: int = CHUNK):
 def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=None, packets=False):
     """Closest hits of the (validated) rays through ``data``: a :class:`TraceData` (the scalar
     tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results;
-    with ``packets`` and width 8, runs of 32 coherent rays are traced as packets, see
+    with ``packets`` and width 8, coherent rays are traced as packets of 32, see
     ``traversal/packet.py``; ``packets="auto"``: when ``packet.coherent_share`` of the rays is
     at least ``AUTO_PACKETS``; rays laid out as an image's rows, ``packet.row_width``, go in tiles
     of 8 x 4 pixels, each chunk a whole number of bands of 4 rows). Returns ``(Hits, stats)``
