@@ -229,7 +229,8 @@ def _split(d, b, e):
 
 
 def _bits(lanes):
-    return sum(1 << j for j in lanes)
+    """The int64 lane mask of ``lanes`` (lane 63 is the sign bit)."""
+    return int(np.int64(np.uint64(sum(1 << j for j in lanes)).view(np.int64)))
 
 
 def test_a_packet_is_split_at_a_sign_change_and_only_coherent_sides_are_packets():
@@ -290,7 +291,7 @@ def _cover(n, row):
     for p in range(n_packets):
         sel = packet_lanes(p, n, row, n_tiles, per_row, tiled, lr)
         masks[p] = sel
-        for j in range(32):
+        for j in range(64):
             if (sel >> j) & 1:
                 seen[lr[j]] += 1
             elif lr[j] != -1:
@@ -300,39 +301,40 @@ def _cover(n, row):
 
 def test_row_width_finds_an_image_and_tiles_cover_every_ray_once():
     """``packet.row_width`` finds a camera's row length (odd sizes, several cameras one after the
-    other) and refuses scattered rays, rows shorter than a tile, fewer than 4 rows and a single
-    row; the tiles and the runs after them (``packet_count``, ``packet_lanes``) hold every ray
-    exactly once, a tile's rows in its groups of 8."""
+    other) and refuses scattered rays, rows shorter than a tile, fewer rows than a tile's
+    (``TILE_H``) and a single row; the tiles and the runs after them (``packet_count``,
+    ``packet_lanes``) hold every ray exactly once, a tile's rows in its groups of 8."""
     from bonsai_bvh.rays import Camera
-    from bonsai_bvh.traversal.packet import row_width
+    from bonsai_bvh.traversal.packet import TILE_H, row_width
 
     def cam(w, h, eye=(0, 15, -45), fov=8):
         return Camera(eye=eye, target=(0, 2, 0), width=w, height=h, fov=fov).rays()[1]
 
-    for w, h in ((64, 48), (61, 23), (8, 9), (200, 4), (512, 7)):
+    assert TILE_H == 8
+    for w, h in ((64, 48), (61, 23), (8, 9), (200, 8), (512, 13)):
         assert row_width(cam(w, h)) == w, (w, h)
     two = np.concatenate([cam(40, 12), cam(40, 12, eye=(30, 5, 30), fov=30)])
     assert row_width(two) == 40
     rng = np.random.default_rng(0)
     assert row_width(rng.standard_normal((4000, 3)).astype(np.float32)) == 0
-    for w, h in ((7, 23), (64, 3), (3000, 1)):
+    for w, h in ((7, 23), (64, 7), (3000, 1)):
         assert row_width(cam(w, h)) == 0, (w, h)
     same_dir = np.tile(np.float32([[0.1, 0.2, 1.0]]), (500, 1))
     assert row_width(same_dir) == 0
-    for n, row in ((61 * 23, 61), (64 * 48, 64), (61 * 23 + 5, 61), (1000, 0), (40, 8)):
+    for n, row in ((61 * 23, 61), (64 * 48, 64), (61 * 23 + 5, 61), (1000, 0), (40, 8), (64 * 8, 64)):
         seen, masks, n_tiles, stray = _cover(n, row)
         assert (seen == 1).all() and stray == 0, (n, row)
         if row:
-            assert n_tiles == (n // row // 4) * -(-row // 8)
-            full = _bits(j for g in range(4) for j in range(8 * g, 8 * g + min(8, row)))
-            assert masks[0] == full
-        if row == 61:
-            assert masks[7] == _bits(j for g in range(4) for j in range(8 * g, 8 * g + 5))  # 61 = 7 x 8 + 5
+            assert n_tiles == (n // row // TILE_H) * -(-row // 8)
+            full = _bits(j for g in range(TILE_H) for j in range(8 * g, 8 * g + min(8, row)))
+            assert masks[0] == (full if n_tiles else _bits(range(min(n, 32))))
+        if row == 61:  # 61 = 7 x 8 + 5
+            assert masks[7] == _bits(j for g in range(TILE_H) for j in range(8 * g, 8 * g + 5))
 
 
 @pytest.mark.parametrize("method", ["bonsais", "sbvh"])
 def test_tiled_packets_give_the_single_ray_hits(method, monkeypatch):
-    """Images whose width is not a multiple of 8 nor their height of 4 (narrow last tiles, rows
+    """Images whose width is not a multiple of 8 nor their height of 8 (narrow last tiles, rows
     left over for runs), traced in chunks of whole bands of rows (``traversal.CHUNK`` made small),
     with per-ray intervals: the single-ray hits bit for bit, and brute force's faces."""
     from bonsai_bvh import traversal

@@ -191,9 +191,9 @@ class BVH:
             The SIMD tracer (widths 4 and 8, the default) or the scalar reference (any width);
             the results do not depend on it.
         packets : {"auto", True, False}
-            With the SIMD tracer at width 8, trace 32 rays that are coherent (directions of one
+            With the SIMD tracer at width 8, trace rays that are coherent (directions of one
             sign per axis, within about 7 degrees of each other) as one packet
-            (``traversal/packet.py``): tiles of 8 x 4 pixels when the rays are an image's rows
+            (``traversal/packet.py``): tiles of 8 x 8 pixels when the rays are an image's rows
             (a camera's rays in row order, as ``Camera.rays`` gives them; the row length is found
             from the directions, ``packet.row_width``), else runs of 32 consecutive rays; the
             others, and the 8 packets after one whose boxes were entered by fewer than 8 of its

@@ -107,7 +107,7 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     with ``packets`` and width 8, coherent rays are traced as packets of 32, see
     ``traversal/packet.py``; ``packets="auto"``: when ``packet.coherent_share`` of the rays is
     at least ``AUTO_PACKETS``; rays laid out as an image's rows, ``packet.row_width``, go in tiles
-    of 8 x 4 pixels, each chunk a whole number of bands of 4 rows). Returns ``(Hits, stats)``
+    of 8 x 8 pixels, each chunk a whole number of bands of 8 rows). Returns ``(Hits, stats)``
     where ``stats`` is an ``(n, 2)`` int32 array of node visits and triangle tests per ray
     (single-ray traversal), or None."""
     n = org.shape[0]

@@ -4,7 +4,7 @@ Up to ``PACKET`` rays are traced together when they are coherent (:func:`coheren
 direction component of one sign across the packet, none zero, and their spread small). Rays laid
 out as an image's rows (:func:`row_width` finds the row length, as a camera gives them:
 ``rays.Camera.rays``) go in tiles of ``TILE_W x TILE_H`` pixels, one row of the tile per group of
-8 lanes; other rays, and those after the last full band of ``TILE_H`` rows, in runs of ``PACKET``
+8 lanes; other rays, and those after the last full band of ``TILE_H`` rows, in runs of ``RUN``
 consecutive rays (:func:`packet_count`, :func:`packet_lanes`). A tile's rays share more boxes than
 a row's 32: packet entries 418K -> 352K on Crytek Sponza's 4 views of 512 x 512 pixels, and
 (bonsais, 2 threads, alternated rounds, same hits) 0.97 of the strips' time there, 0.95 on
@@ -68,8 +68,15 @@ from .vector import (DOWN, F32_INF, UP, block_depth, closer, closest_one, edge_f
                      leaf_rows, near_far, order_children, ray_scratch)
 from .wide import MARGIN, store_hit, widen
 
-PACKET = 32
-"""Rays per packet (a multiple of 8)."""
+PACKET = 64
+"""Lanes of a packet (a multiple of 8, at most 64: lane masks are int64): a tile of an image's
+rays has ``PACKET`` rays."""
+RUN = 32
+"""Rays of a packet that is not a tile: a run of consecutive rays (at most ``PACKET``). For
+rays in row order, runs of 32 were faster than of 16 or 64 (Crytek Sponza 1.41 of embreex's
+rays/s against 1.20 and 1.18); for tiles, 8 x 8 pixels were faster than 8 x 4 (2 threads, same
+hits, time x0.86 Crytek Sponza, x0.91 Conference, x0.92 White Room, x0.90 the Bunny, x0.93
+Sibenik, x0.95 Breakfast Room, x0.98 the Dragon) and 8 x 2 slower (x1.14-1.19)."""
 MIN_SHARED = 8
 """A packet whose boxes were entered by fewer than this many of its rays on average (fine geometry
 seen from afar: each ray of a row of pixels takes its own path) is slower than its rays traced one
@@ -107,7 +114,13 @@ def run_lanes(b, e, lr):
     the others -1; returns the bit mask of those lanes."""
     for j in range(PACKET):
         lr[j] = b + j if j < e - b else -1
-    return (np.int64(1) << (e - b)) - 1
+    return _low_bits(e - b)
+
+
+@inline
+def _low_bits(k):
+    """The mask of lanes ``0 .. k - 1`` (``k <= 64``)."""
+    return (np.int64(1) << k) - 1 if k < 64 else np.int64(-1)
 
 
 @inline
@@ -150,20 +163,20 @@ def coherent(dirs, lr, sel):
 
 @kernel
 def coherent_share(dirs, n_samples):
-    """The share of at most ``n_samples`` runs of ``PACKET`` consecutive rays, evenly spaced over
+    """The share of at most ``n_samples`` runs of ``RUN`` consecutive rays, evenly spaced over
     ``dirs`` (all of them when there are fewer runs), that are :func:`coherent`: what
     ``packets="auto"`` decides on; 0 for no rays."""
     n = dirs.shape[0]
-    n_runs = (n + PACKET - 1) // PACKET
+    n_runs = (n + RUN - 1) // RUN
     k = max(1, n_samples)
     step = max(1, (n_runs + k - 1) // k)
     lr = np.empty(PACKET, np.int64)
     hits = 0
     tried = 0
     for r in range(0, n_runs, step):
-        b = r * PACKET
+        b = r * RUN
         tried += 1
-        if coherent(dirs, lr, run_lanes(b, min(n, b + PACKET), lr)):
+        if coherent(dirs, lr, run_lanes(b, min(n, b + RUN), lr)):
             hits += 1
     return hits / max(1, tried)
 
@@ -214,12 +227,12 @@ def packet_count(n, row):
     ``row`` rays (:func:`row_width`; 0: none), each band of ``TILE_H`` rows is cut into ``per_row``
     tiles of ``TILE_W`` columns (the last one narrower when ``row`` is not a multiple), ``n_tiles``
     in all, covering the first ``tiled`` rays; the rest, and all rays when ``row`` is 0, go in runs
-    of ``PACKET`` consecutive rays."""
+    of ``RUN`` consecutive rays."""
     per_row = (row + TILE_W - 1) // TILE_W if row > 0 else 0
     bands = n // row // TILE_H if row > 0 else 0
     tiled = bands * TILE_H * row
     n_tiles = bands * per_row
-    return n_tiles, per_row, tiled, n_tiles + (n - tiled + PACKET - 1) // PACKET
+    return n_tiles, per_row, tiled, n_tiles + (n - tiled + RUN - 1) // RUN
 
 
 @inline
@@ -228,8 +241,8 @@ def packet_lanes(p, n, row, n_tiles, per_row, tiled, lr):
     the bit mask of its lanes. A tile's row ``g`` fills the lanes of group ``g`` (``8 g ..``), so that
     a group of 8 is 8 neighbouring pixels of one row."""
     if p >= n_tiles:
-        b = tiled + (p - n_tiles) * PACKET
-        return run_lanes(b, min(n, b + PACKET), lr)
+        b = tiled + (p - n_tiles) * RUN
+        return run_lanes(b, min(n, b + RUN), lr)
     band = p // per_row
     x0 = TILE_W * (p - band * per_row)
     wl = min(TILE_W, row - x0)
@@ -417,7 +430,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, lr, sel, out_t
     not :func:`coherent` (decided from the numbers the setup computes anyway)."""
     n_groups = 0  # up to the last group with a ray (a count known only at run time: a constant
     m = sel  # would have every loop over the groups unrolled, leaf tests and all, 10 % slower)
-    while m != 0:
+    while m != 0 and n_groups < PACKET // 8:
         n_groups += 1
         m >>= 8
     stride = nodes.shape[1]
@@ -432,7 +445,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, lr, sel, out_t
     ok = True
     ulo0 = ulo1 = ulo2 = np.float32(np.inf)  # the unit directions' spread (coherent)
     uhi0 = uhi1 = uhi2 = np.float32(-np.inf)
-    if sel != (np.int64(1) << PACKET) - 1:  # lanes without a ray: an empty interval
+    if sel != _low_bits(PACKET):  # lanes without a ray: an empty interval
         for j in range(PACKET):
             if (sel >> j) & 1 == 0:
                 for a in range(N_ROWS):
@@ -697,7 +710,7 @@ def closest_batch(nodes, blocks, width, org, dirs, t_min, t_max, n_stack, block,
                   out_stats, row):
     """Closest hits of every ray: packets (:func:`packet_count`: tiles of ``TILE_W x TILE_H`` pixels
     of rays laid out in rows of ``row``, :func:`row_width`; else, and after the last full band of
-    rows, runs of ``PACKET`` consecutive rays), taken in groups by the ``prange`` workers
+    rows, runs of ``RUN`` consecutive rays), taken in groups by the ``prange`` workers
     (``closest_worker``, the scratch allocated once per worker), each traced as one packet, or as
     its two sides (:func:`sign_split`) when it is not coherent, the other rays one by one
     (``vector.closest_one``). The signature is
