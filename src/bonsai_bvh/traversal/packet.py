@@ -6,9 +6,11 @@ out as an image's rows (:func:`row_width` finds the row length, as a camera give
 ``rays.Camera.rays``) go in tiles of ``TILE_W x TILE_H`` pixels, one row of the tile per group of
 8 lanes; other rays, and those after the last full band of ``TILE_H`` rows, in runs of ``RUN``
 consecutive rays (:func:`packet_count`, :func:`packet_lanes`). A tile's rays share more boxes than
-a row's 32: packet entries 418K -> 352K on Crytek Sponza's 4 views of 512 x 512 pixels, and
-(bonsais, 2 threads, alternated rounds, same hits) 0.97 of the strips' time there, 0.95 on
-Conference, 0.99 on White Room and 0.89 on the Dragon.
+a row's: with tiles of 8 x 4, packet entries 418K -> 352K on Crytek Sponza's 4 views of 512 x 512
+pixels. Time of tiles of 8 x 8 against runs of 32 (bonsais, 2 threads, alternated rounds, same
+hits): x0.86 on Crytek Sponza, x0.91 on the Dragon, x0.80 on the Bunny and x0.88 on White Room
+(``RUN`` and ``PACKET`` say what else was tried).
+
 The packet descends the tree as one: a node's ``W`` children are tested against the packet's
 *interval bounds* (origins in ``[o_min, o_max]``, inverse directions in ``[i_min, i_max]`` per
 axis) in one vector pass, the entry of a child being the smallest product over the interval
