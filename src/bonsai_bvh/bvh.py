@@ -197,14 +197,14 @@ class BVH:
             (a camera's rays in row order, as ``Camera.rays`` gives them; the row length is found
             from the directions, ``packet.row_width``), else runs of 32 consecutive rays; the
             others, and the 8 packets after one whose boxes were entered by fewer than 8 of its
-            rays on average, ray by ray. Same results either way. ``"auto"`` (the default) uses packets
-            when at least half of 64 runs of 32 sampled across the rays are coherent
+            rays on average, ray by ray. Same results either way. ``"auto"`` (the default) uses
+            packets when at least half of 64 runs of 32 sampled across the rays are coherent
             (``packet.coherent_share``): camera rays in row order, not the bounces of a path
-            tracer. Measured on the primary rays of the benchmark's 14 scenes: 0.90 to 1.48
-            times the single-ray speed, 1.16 on the geometric mean (1.15 in the benchmark run
-            of BENCHMARKS.md); the most on interiors with large faces, less than 1 on the Bunny
-            and the Dragon (fine scanned models seen whole) and, in one of two runs, on White
-            Room. Forced on incoherent rays, 1 to 4 % slower than ray by ray. At width 4 and
+            tracer. Measured on the primary rays of the benchmark's 14 scenes (the run of
+            BENCHMARKS.md): 1.00 (White Room) to 1.69 (the composite) times the single-ray
+            speed, 1.22 on the geometric mean; the most on interiors with large faces, the least
+            on fine scanned models seen whole (the Bunny 1.10, the Dragon 1.12). Forced on
+            incoherent rays, 1 to 4 % slower than ray by ray. At width 4 and
             with ``tracer="scalar"`` there are no packets: the rays are traced one by one.
 
         Returns

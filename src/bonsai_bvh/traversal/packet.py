@@ -49,10 +49,12 @@ per leaf, in 3 groups, 3.5 triangles). Tracing a packet's last few rays on their
 node where they are left (Embree's hybrid switch, at 4 or 8 rays) was slower on all four scenes
 tried; packets of 16 or 64 rays, ``MIN_SHARED`` 2 or 4 and ``RETRY`` 2 were no faster than 32,
 8 and 8, and a packet that gives up after 8, 16 or 32 entries that did not pay (its rays then
-traced one by one from the start) gained nothing. ``BVH.intersect(..., packets="auto")``, the
-default, uses packets when :func:`coherent_share` of the rays is at least one half: they lose to
-single rays on fine geometry seen whole (the Bunny, the Dragon: 0.84-0.97) and, in one of two runs,
-on White Room (0.82 in the benchmark run of 4fe9f1b).
+traced one by one from the start) gained nothing (all of these with runs of 32, before the tiles).
+``BVH.intersect(..., packets="auto")``, the default, uses packets when :func:`coherent_share` of
+the rays is at least one half. With runs of 32 they lost to single rays on fine geometry seen
+whole (the Bunny, the Dragon: 0.84-0.97) and on White Room; with tiles of 8 x 8, in the
+benchmark run of dd0a1cc, they were 1.00 (White Room) to 1.69 times the single rays' speed on
+all 14 scenes (the Bunny 1.10, the Dragon 1.12).
 """
 
 from __future__ import annotations
