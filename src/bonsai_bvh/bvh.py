@@ -201,10 +201,10 @@ class BVH:
             packets when at least half of 64 runs of 32 sampled across the rays are coherent
             (``packet.coherent_share``): camera rays in row order, not the bounces of a path
             tracer. Measured on the primary rays of the benchmark's 14 scenes (the run of
-            BENCHMARKS.md): 1.00 (White Room) to 1.69 (the composite) times the single-ray
-            speed, 1.22 on the geometric mean; the most on interiors with large faces, the least
-            on fine scanned models seen whole (the Bunny 1.10, the Dragon 1.12). Forced on
-            incoherent rays, 1 to 4 % slower than ray by ray. At width 4 and
+            BENCHMARKS.md): 0.92 (Breakfast Room, White Room) to 1.62 (the composite) times the
+            single-ray speed, 1.18 on the geometric mean (1.00 to 1.69 and 1.22 in a run before
+            it); the most on interiors with large faces seen from inside. Forced on incoherent
+            rays, 1 to 4 % slower than ray by ray. At width 4 and
             with ``tracer="scalar"`` there are no packets: the rays are traced one by one.
 
         Returns

@@ -53,8 +53,8 @@ traced one by one from the start) gained nothing (all of these with runs of 32, 
 ``BVH.intersect(..., packets="auto")``, the default, uses packets when :func:`coherent_share` of
 the rays is at least one half. With runs of 32 they lost to single rays on fine geometry seen
 whole (the Bunny, the Dragon: 0.84-0.97) and on White Room; with tiles of 8 x 8, in the
-benchmark run of dd0a1cc, they were 1.00 (White Room) to 1.69 times the single rays' speed on
-all 14 scenes (the Bunny 1.10, the Dragon 1.12).
+benchmark run of c68f210, they were 0.92 (Breakfast Room, White Room) to 1.62 times the single
+rays' speed (the Bunny 1.03, the Dragon 1.03; 1.00 to 1.69 in the run of dd0a1cc).
 """
 
 from __future__ import annotations
