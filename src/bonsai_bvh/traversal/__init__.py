@@ -118,9 +118,11 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     out_s = np.zeros((n if stats else 0, 2), np.int32)
     packed = isinstance(data, PackedBVH)
     n_stack = stack_size(data.depth, data.width) if packed else data.n_stack
-    if isinstance(packets, str):  # "auto"
-        packets = packed and not stats and data.width == 8 and n > 0 and packet.coherent_share(dirs, 64) >= AUTO_PACKETS
-    packets = packed and packets and not stats and data.width == 8
+    if packed and not stats and data.width == 8:  # packets are 8-wide, and count no work
+        if isinstance(packets, str):  # "auto"
+            packets = n > 0 and packet.coherent_share(dirs, 64) >= AUTO_PACKETS
+    else:
+        packets = False
     row = packet.row_width(dirs) if packets else 0
     band = packet.TILE_H * row
     for b, e in _chunks(n, max(band, CHUNK // band * band) if row else CHUNK):

@@ -140,29 +140,38 @@ finite and of moderate size for the interval bounds."""
 
 
 @inline
+def _unit_ok(ux, uy, uz):
+    """Every component of a unit direction above ``TINY`` in magnitude (NaN fails)."""
+    return abs(ux) > TINY and abs(uy) > TINY and abs(uz) > TINY
+
+
+@inline
+def _axis_ok(lo, hi):
+    """The unit components ``[lo, hi]`` of a packet's rays on one axis: of one strict sign, and
+    spread by at most ``SPREAD``."""
+    return (lo > F0 or hi < F0) and hi - lo <= SPREAD
+
+
+@inline
 def coherent(dirs, lr, sel):
     """Whether the rays of the lanes in ``sel`` (ray ``lr[j]`` in lane ``j``) may be traced as a
     packet: each direction component has one strict sign over them (no zero, so every inverse is
     finite and of one sign) and their unit directions (:func:`_unit`) exceed ``TINY`` in every
     component and spread by at most ``SPREAD`` per axis. ``closest_packet`` decides the same from
-    the same numbers as it sets its rays up."""
-    lo = np.full(3, np.float32(np.inf))
-    hi = np.full(3, np.float32(-np.inf))
+    the same numbers as it sets its rays up (:func:`_unit_ok`, :func:`_axis_ok`)."""
+    lo0 = lo1 = lo2 = np.float32(np.inf)
+    hi0 = hi1 = hi2 = np.float32(-np.inf)
     m = sel
     while m != 0:
         i = lr[ctz(m)]
         m &= m - 1
-        u3 = _unit(dirs[i, 0], dirs[i, 1], dirs[i, 2])
-        for a in range(3):
-            u = u3[a]
-            if not abs(u) > TINY:
-                return False
-            lo[a] = min(lo[a], u)
-            hi[a] = max(hi[a], u)
-    for a in range(3):
-        if not (lo[a] > F0 or hi[a] < F0) or hi[a] - lo[a] > SPREAD:
+        ux, uy, uz = _unit(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+        if not _unit_ok(ux, uy, uz):
             return False
-    return True
+        lo0, hi0 = min(lo0, ux), max(hi0, ux)
+        lo1, hi1 = min(lo1, uy), max(hi1, uy)
+        lo2, hi2 = min(lo2, uz), max(hi2, uz)
+    return _axis_ok(lo0, hi0) and _axis_ok(lo1, hi1) and _axis_ok(lo2, hi2)
 
 
 @kernel
@@ -207,8 +216,9 @@ def row_width(dirs):
     ``rays.Camera.rays``), or 0 when they do not look like one. ``W`` is where the directions
     first jump (:func:`_row_break`: the step from one row's last pixel to the next row's first is
     about ``W`` pixels long), confirmed at the first pixel of ``N_CHECKS`` rows spread over the
-    rays; at least ``TILE_W``, at most ``MAX_ROW`` and with ``TILE_H`` rows or more. Only the tracing's speed depends on
-    it (tiles of ``TILE_W x TILE_H`` pixels make packets), never its results."""
+    rays; at least ``TILE_W``, at most ``MAX_ROW`` and with ``TILE_H`` rows or more. Only the
+    tracing's speed depends on it (tiles of ``TILE_W x TILE_H`` pixels make packets), never its
+    results."""
     n = dirs.shape[0]
     w = 0
     for i in range(1, min(n - 2, MAX_ROW)):
@@ -465,7 +475,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, lr, sel, out_t
         x, y, z = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         ix, iy, iz, kx, ky, kz, sx, sy, sz = ray_setup(x, y, z)
         ux, uy, uz = _unit(x, y, z)
-        ok = ok and abs(ux) > TINY and abs(uy) > TINY and abs(uz) > TINY
+        ok = ok and _unit_ok(ux, uy, uz)
         ulo0, uhi0 = min(ulo0, ux), max(uhi0, ux)
         ulo1, uhi1 = min(ulo1, uy), max(uhi1, uy)
         ulo2, uhi2 = min(ulo2, uz), max(uhi2, uz)
@@ -492,9 +502,7 @@ def closest_packet(nodes, blocks, width, org, dirs, t_min, t_max, lr, sel, out_t
         rkk[j, 2] = kz
         lo_t = min(lo_t, t_min[i])
         best[j] = t_max[i]
-    for lo, hi in ((ulo0, uhi0), (ulo1, uhi1), (ulo2, uhi2)):  # one strict sign per axis, a small spread
-        ok = ok and (lo > F0 or hi < F0) and hi - lo <= SPREAD
-    if not ok:
+    if not (ok and _axis_ok(ulo0, uhi0) and _axis_ok(ulo1, uhi1) and _axis_ok(ulo2, uhi2)):
         return -1, 0
     m = sel
     while m != 0:
