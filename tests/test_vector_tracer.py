@@ -332,6 +332,33 @@ def test_row_width_finds_an_image_and_tiles_cover_every_ray_once():
             assert masks[7] == _bits(j for g in range(TILE_H) for j in range(8 * g, 8 * g + 5))
 
 
+def test_image_layout_finds_rows_that_start_inside_the_first_row():
+    """``packet.image_layout`` gives ``(0, W)`` for a whole camera's rays, and for a slice that
+    starts inside a row (a Dask chunk, a caller's slicing) where the cut row ends and ``W``; a
+    slice that starts one ray before a row's end is found one row later; scattered rays give
+    ``(0, 0)``. The tiles after the cut row give the single rays' hits."""
+    from bonsai_bvh.rays import Camera
+    from bonsai_bvh.traversal.packet import image_layout, row_width
+
+    o, d = Camera(eye=(0, 15, -45), target=(0, 2, 0), width=61, height=40, fov=8).rays()
+    assert image_layout(d) == (0, 61)
+    for k in (2, 5, 30, 59, 61, 61 * 3 + 7):
+        assert row_width(d[k:]) in (0, 61)
+        assert image_layout(d[k:]) == ((61 - k % 61) % 61, 61), k
+    assert image_layout(d[60:]) == (62, 61)  # the cut row is one ray: found at the next row's end
+    rng = np.random.default_rng(5)
+    assert image_layout(rng.standard_normal((4000, 3)).astype(np.float32)) == (0, 0)
+    assert image_layout(d[:100]) == (0, 0)  # fewer rows than a tile's
+    v, f = mixed_mesh(seed=4)
+    bvh = bonsai_bvh.build(v, f, method="bonsais")
+    for k in (0, 7, 200):
+        a = bvh.intersect(o[k:], d[k:], width=8, packets=False)
+        b = bvh.intersect(o[k:], d[k:], width=8, packets=True)
+        for x, y in zip((a.t, a.face, a.u, a.v), (b.t, b.face, b.u, b.v)):
+            np.testing.assert_array_equal(y, x)
+    assert (b.face >= 0).mean() > 0.2
+
+
 @pytest.mark.parametrize("method", ["bonsais", "sbvh"])
 def test_tiled_packets_give_the_single_ray_hits(method, monkeypatch):
     """Images whose width is not a multiple of 8 nor their height of 8 (narrow last tiles, rows

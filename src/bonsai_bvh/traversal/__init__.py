@@ -106,8 +106,9 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
     tracer) or a :class:`~bonsai_bvh.layouts.packed.PackedBVH` (the SIMD tracer, same results;
     with ``packets`` and width 8, coherent rays are traced as packets of 32, see
     ``traversal/packet.py``; ``packets="auto"``: when ``packet.coherent_share`` of the rays is
-    at least ``AUTO_PACKETS``; rays laid out as an image's rows, ``packet.row_width``, go in tiles
-    of 8 x 8 pixels, each chunk a whole number of bands of 8 rows). Returns ``(Hits, stats)``
+    at least ``AUTO_PACKETS``; rays laid out as an image's rows, ``packet.image_layout``, go in
+    tiles of 8 x 8 pixels, each chunk a whole number of bands of 8 rows, after the end of a row that
+    the rays may start inside). Returns ``(Hits, stats)``
     where ``stats`` is an ``(n, 2)`` int32 array of node visits and triangle tests per ray
     (single-ray traversal), or None."""
     n = org.shape[0]
@@ -123,9 +124,12 @@ def closest_hits(data, org, dirs, t_min, t_max, stats: bool = False, progress=No
             packets = n > 0 and packet.coherent_share(dirs, 64) >= AUTO_PACKETS
     else:
         packets = False
-    row = packet.row_width(dirs) if packets else 0
+    start, row = packet.image_layout(dirs) if packets else (0, 0)
     band = packet.TILE_H * row
-    for b, e in _chunks(n, max(band, CHUNK // band * band) if row else CHUNK):
+    step = max(band, CHUNK // band * band) if row else CHUNK
+    pieces = [(0, start, 0)] if start else []  # the end of a row that the rays start inside
+    pieces += [(start + b, start + e, row) for b, e in _chunks(n - start, step)]
+    for b, e, row in pieces:
         args = (org[b:e], dirs[b:e], t_min[b:e], t_max[b:e], n_stack, BLOCK,
                 out_t[b:e], out_f[b:e], out_u[b:e], out_v[b:e], out_s[b:e] if stats else out_s)
         if packets:

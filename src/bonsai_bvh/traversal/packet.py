@@ -235,6 +235,27 @@ def row_width(dirs):
     return w
 
 
+@kernel
+def image_layout(dirs):
+    """``(start, W)``: rays ``[start, n)`` laid out as an image's rows of ``W`` rays
+    (:func:`row_width`), the rays before ``start`` the end of a row cut off; ``(0, 0)`` when the
+    rays do not look like an image. ``start`` is 0 when the rays start at a row, as a whole
+    camera's do; a slice of a camera's rays that starts inside a row (a Dask chunk of
+    ``dask.intersect`` whose first ray is not at a row's start, a caller's own slicing) has its
+    first row cut: ``start`` is where the directions first jump (:func:`_row_break`), at most
+    ``MAX_ROW`` rays in, and the rows are confirmed from there on. Only the tracing's speed
+    depends on it, never its results."""
+    n = dirs.shape[0]
+    w = row_width(dirs)
+    if w > 0:
+        return 0, w
+    for i in range(1, min(n - 2, MAX_ROW)):
+        if _step(dirs, i - 1) > 0.0 and _row_break(dirs, i):
+            w = row_width(dirs[i + 1:])
+            return (i + 1, w) if w > 0 else (0, 0)
+    return 0, 0
+
+
 @inline
 def packet_count(n, row):
     """How ``n`` rays are cut into packets: ``(n_tiles, per_row, tiled, n_packets)``. With rows of
