@@ -194,10 +194,11 @@ class BVH:
             With the SIMD tracer at width 8, trace rays that are coherent (directions of one
             sign per axis, within about 7 degrees of each other) as one packet
             (``traversal/packet.py``): tiles of 8 x 8 pixels when the rays are an image's rows
-            (a camera's rays in row order, as ``Camera.rays`` gives them; the row length is found
-            from the directions, ``packet.row_width``), else runs of 32 consecutive rays; the
-            others, and the 8 packets after one whose boxes were entered by fewer than 8 of its
-            rays on average, ray by ray. Same results either way. ``"auto"`` (the default) uses
+            (a camera's rays in row order, as ``Camera.rays`` gives them, or a slice of them
+            that starts inside a row; the row length is found from the directions,
+            ``packet.image_layout``), else runs of 32 consecutive rays; the others, and the 8
+            packets after one whose boxes were entered by fewer than 8 of its rays on average,
+            ray by ray. Same results either way. ``"auto"`` (the default) uses
             packets when at least half of 64 runs of 32 sampled across the rays are coherent
             (``packet.coherent_share``): camera rays in row order, not the bounces of a path
             tracer. Measured on the primary rays of the benchmark's 14 scenes (the run of

@@ -3,8 +3,8 @@
 Up to ``PACKET`` rays are traced together when they are coherent (:func:`coherent`: every
 direction component of one sign across the packet, none zero, and their spread small). Rays laid
 out as an image's rows (:func:`row_width` finds the row length, as a camera gives them:
-``rays.Camera.rays``) go in tiles of ``TILE_W x TILE_H`` pixels, one row of the tile per group of
-8 lanes; other rays, and those after the last full band of ``TILE_H`` rows, in runs of ``RUN``
+``rays.Camera.rays``; :func:`image_layout` also when the rays start inside a row) go in tiles of
+``TILE_W x TILE_H`` pixels, one row of the tile per group of 8 lanes; other rays, and those after the last full band of ``TILE_H`` rows, in runs of ``RUN``
 consecutive rays (:func:`packet_count`, :func:`packet_lanes`). A tile's rays share more boxes than
 a row's: with tiles of 8 x 4, packet entries 418K -> 352K on Crytek Sponza's 4 views of 512 x 512
 pixels. Time of tiles of 8 x 8 against runs of 32 (bonsais, 2 threads, alternated rounds, same
