@@ -198,6 +198,9 @@ MUTANTS = [
     Mutant("serial collapse numbers the next subtree one late", "layouts/wide.py",
            (("        shift += n - 1\n", "        shift += n\n"),),
            tests=["tests/test_wide.py"], why="a gap in the numbering: a wide node that no parent names"),
+    Mutant("pool warming runs one slot past the subtree's region", "builders/topdown.py",
+           (("    hi = slot + 2 * n - 1 if side == START else slot\n", "    hi = slot + 2 * n if side == START else slot + 1\n"),),
+           tests=BUILD, why="the first slot of the next region (a sibling's node, or the subtree's own root) is marked unused"),
     # ------------------------------------------------------------ cost model and builders
     Mutant("leaf rule ignores the SAH", "kernels/sah.py",
            (("    return leaf_cost(n, ci) <= split_cost(sum_an, area, ct, ci)", "    return True"),), tests=BUILD,

@@ -273,6 +273,7 @@ def binned_subtree(rows, slot, b, e, side, cb, p_lower, p_upper, p_first, p_coun
                    max_leaf):
     """Build the whole subtree over rows ``[b, e)`` rooted at pool ``slot`` (box already written,
     centroid bounds ``cb``)."""
+    topdown.warm_region(p_lower, p_upper, p_first, p_count, slot, side, e - b)
     scratch = new_row_scratch(n_bins)
     child_cb = scratch[4]
     stack = new_stack()
