@@ -26,7 +26,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.jit import inline, kernel, parallel_kernel
+from ..kernels.simd import prefetch
 from .memory import aligned_empty
 
 BLOCK = 4
@@ -72,12 +73,40 @@ def _block_offsets(count, first_block):
     return nb
 
 
+@inline
+def _ask_faces(child, count, ref_face, faces, i):
+    """Ask for the face rows of wide node ``i``'s leaf triangles (``simd.prefetch``)."""
+    for c in range(child.shape[1]):
+        first = child[i, c]
+        for j in range(max(0, count[i, c])):
+            prefetch(faces, 3 * ref_face[first + j])
+
+
+@inline
+def _ask_vertices(child, count, ref_face, faces, vertices, i):
+    """Ask for the vertex rows of wide node ``i``'s leaf triangles."""
+    for c in range(child.shape[1]):
+        first = child[i, c]
+        for j in range(max(0, count[i, c])):
+            f = ref_face[first + j]
+            for corner in range(3):
+                prefetch(vertices, 3 * faces[f, corner])
+
+
 @parallel_kernel
 def _pack(bounds, child, count, first_block, vertices, faces, ref_face, nodes, blocks):
+    """Node ``i``'s record and its leaves' blocks, in parallel over the nodes. The triangles'
+    faces and vertices are gathered in no order (missing the caches after a build); so node
+    ``i`` asks for the face rows of node ``i + 2`` and the vertex rows of node ``i + 1``
+    (whose face rows it asked for before)."""
     n, _, w = bounds.shape
     ints = nodes.view(np.int32)
     bints = blocks.view(np.int32)
     for i in prange(n):
+        if i + 2 < n:
+            _ask_faces(child, count, ref_face, faces, i + 2)
+        if i + 1 < n:
+            _ask_vertices(child, count, ref_face, faces, vertices, i + 1)
         for r in range(6):
             for c in range(w):
                 nodes[i, r * w + c] = bounds[i, r, c]
