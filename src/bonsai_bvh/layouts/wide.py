@@ -5,6 +5,13 @@ opening the inner child with the largest surface area until it holds ``W`` child
 leaves. A shallower tree means fewer pops and box tests per ray (+23 % to +45 % rays/s for
 4-wide on Crytek Sponza in the prototype of DESIGN.md section 6). The child boxes are stored as
 ``(node, 6, W)`` so that one node's ``W`` slab tests read contiguous memory per plane.
+
+The collapse runs in parallel (:func:`collapse`): the top of the tree on one thread, then the
+subtrees below it by parallel workers, each into blocks of scratch records, then copied to their
+final numbers; one thread collapses the subtrees in place, one after the other, into the same
+arrays. Measured (bonsai trees, 8-wide, alternated with the serial collapse in one process): the
+Dragon 19.5 -> 11.8 ms at 2 threads, Country Kitchen 21.3 -> 14.8, Crytek Sponza 2.4 -> 1.8;
+at one thread as before.
 """
 
 from __future__ import annotations
