@@ -343,7 +343,7 @@ def test_image_layout_finds_rows_that_start_inside_the_first_row():
     o, d = Camera(eye=(0, 15, -45), target=(0, 2, 0), width=61, height=40, fov=8).rays()
     assert image_layout(d) == (0, 61)
     for k in (2, 5, 30, 59, 61, 61 * 3 + 7):
-        assert row_width(d[k:]) in (0, 61)
+        assert row_width(d[k:]) == (61 if k % 61 == 0 else 0), k  # a slice from a row's start is an image
         assert image_layout(d[k:]) == ((61 - k % 61) % 61, 61), k
     assert image_layout(d[60:]) == (62, 61)  # the cut row is one ray: found at the next row's end
     rng = np.random.default_rng(5)

@@ -151,11 +151,11 @@ MUTANTS = [
            (("    wl = min(TILE_W, row - x0)", "    wl = min(TILE_W - 1, row - x0)"),),
            tests=["tests/test_vector_tracer.py"], why="every 8th column of an image keeps no hit"),
     Mutant("row width one short", "traversal/packet.py",
-           (("            w = i + 1\n", "            w = i\n"),),
+           (("            return i + 1\n    return 0", "            return i\n    return 0"),),
            tests=["tests/test_vector_tracer.py"],
            why="tiles cut across rows (results unchanged, so only the direct test of row_width can tell)"),
     Mutant("image start one ray late", "traversal/packet.py",
-           (("            return (i + 1, w) if w > 0 else (0, 0)", "            return (i + 2, w) if w > 0 else (0, 0)"),),
+           (("    return (s, w) if w > 0 else (0, 0)", "    return (s + 1, w) if w > 0 else (0, 0)"),),
            tests=["tests/test_vector_tracer.py"],
            why="tiles of a slice that starts inside a row cut across rows (results unchanged: only the direct test "
                "of image_layout can tell)"),

@@ -50,8 +50,10 @@ def warm_region(p_lower, p_upper, p_first, p_count, slot, side, n):
     """Write the pool region of a subtree over ``n`` references rooted at ``slot`` (at ``side``),
     its root's slot excepted, in order (``count`` -1: unused until a node lands there), before the
     subtree is built. Its nodes land in that region in no order, and each was a store that missed
-    the caches: in order, the lines come in ahead of the stores. Bonsai's mini trees of Crytek
-    Sponza (one thread, the build of every mini tree alone): 49 -> 45 ms."""
+    the caches: in order, the lines come in ahead of the stores. Bonsai's mini trees at one
+    thread: Crytek Sponza 41.8 -> 36.4 ms, Breakfast Room 42.8 -> 36.6, the Dragon 170 -> 159.
+    ``new_pool`` has set ``count`` to -1 already; writing it again here is what brings its lines
+    in."""
     lo = slot + 1 if side == START else slot - 2 * n + 2
     hi = slot + 2 * n - 1 if side == START else slot
     for i in range(lo, hi):

@@ -210,21 +210,22 @@ def _row_break(dirs, i):
     return _step(dirs, i) > JUMP * max(_step(dirs, i - 1), _step(dirs, i + 1))
 
 
-@kernel
-def row_width(dirs):
-    """The row length ``W`` of rays laid out as an image in row-major order (a camera's rays,
-    ``rays.Camera.rays``), or 0 when they do not look like one. ``W`` is where the directions
-    first jump (:func:`_row_break`: the step from one row's last pixel to the next row's first is
-    about ``W`` pixels long), confirmed at the first pixel of ``N_CHECKS`` rows spread over the
-    rays; at least ``TILE_W``, at most ``MAX_ROW`` and with ``TILE_H`` rows or more. Only the
-    tracing's speed depends on it (tiles of ``TILE_W x TILE_H`` pixels make packets), never its
-    results."""
-    n = dirs.shape[0]
-    w = 0
-    for i in range(1, min(n - 2, MAX_ROW)):
+@inline
+def _first_break(dirs):
+    """The ray just after the first jump of the directions (:func:`_row_break`) within the first
+    ``MAX_ROW`` rays: the first row's length, or where a slice that starts inside a row reaches
+    the next row; 0 when there is none."""
+    for i in range(1, min(dirs.shape[0] - 2, MAX_ROW)):
         if _step(dirs, i - 1) > 0.0 and _row_break(dirs, i):
-            w = i + 1
-            break
+            return i + 1
+    return 0
+
+
+@inline
+def _rows_of(dirs, w):
+    """``w`` when the rays are rows of ``w`` (at least ``TILE_W`` rays, ``TILE_H`` rows or more, a
+    row starting at each of ``N_CHECKS`` spread rows), else 0."""
+    n = dirs.shape[0]
     if w < TILE_W or n < TILE_H * w:
         return 0
     rows = n // w
@@ -236,24 +237,34 @@ def row_width(dirs):
 
 
 @kernel
+def row_width(dirs):
+    """The row length ``W`` of rays laid out as an image in row-major order (a camera's rays,
+    ``rays.Camera.rays``), or 0 when they do not look like one. ``W`` is where the directions
+    first jump (:func:`_row_break`: the step from one row's last pixel to the next row's first is
+    about ``W`` pixels long), confirmed at the first pixel of ``N_CHECKS`` rows spread over the
+    rays; at least ``TILE_W``, at most ``MAX_ROW`` and with ``TILE_H`` rows or more. Only the
+    tracing's speed depends on it (tiles of ``TILE_W x TILE_H`` pixels make packets), never its
+    results."""
+    return _rows_of(dirs, _first_break(dirs))
+
+
+@kernel
 def image_layout(dirs):
     """``(start, W)``: rays ``[start, n)`` laid out as an image's rows of ``W`` rays
     (:func:`row_width`), the rays before ``start`` the end of a row cut off; ``(0, 0)`` when the
     rays do not look like an image. ``start`` is 0 when the rays start at a row, as a whole
     camera's do; a slice of a camera's rays that starts inside a row (a Dask chunk of
     ``dask.intersect`` whose first ray is not at a row's start, a caller's own slicing) has its
-    first row cut: ``start`` is where the directions first jump (:func:`_row_break`), at most
+    first row cut: ``start`` is where the directions first jump (:func:`_first_break`), at most
     ``MAX_ROW`` rays in, and the rows are confirmed from there on. Only the tracing's speed
     depends on it, never its results."""
-    n = dirs.shape[0]
-    w = row_width(dirs)
-    if w > 0:
-        return 0, w
-    for i in range(1, min(n - 2, MAX_ROW)):
-        if _step(dirs, i - 1) > 0.0 and _row_break(dirs, i):
-            w = row_width(dirs[i + 1:])
-            return (i + 1, w) if w > 0 else (0, 0)
-    return 0, 0
+    s = _first_break(dirs)
+    if _rows_of(dirs, s) > 0:
+        return 0, s
+    if s == 0:
+        return 0, 0
+    w = _rows_of(dirs[s:], _first_break(dirs[s:]))
+    return (s, w) if w > 0 else (0, 0)
 
 
 @inline
