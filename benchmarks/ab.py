@@ -139,6 +139,8 @@ def main(argv=None) -> int:
                     help="time the traces instead of the builds: the benchmark's primary, AO and diffuse rays "
                          "(closest and any hit; primary also in packets), hits required equal")
     ap.add_argument("--size", type=int, default=512, help="--trace: primary rays size x size (default 512)")
+    ap.add_argument("--phases", action="store_true",
+                    help="also print each phase's paired median (bvh.phases and the traceable structure's)")
     args = ap.parse_args(argv)
     A, name_a = load_version(args.a)
     B, name_b = load_version(args.b)
@@ -152,6 +154,7 @@ def main(argv=None) -> int:
         for method in args.methods.split(","):
             for th in [int(t) for t in args.threads.split(",")]:
                 ts = {"A": [], "B": []}
+                ph = {"A": [], "B": []}
                 for r in range(args.rounds + 1):
                     order = (("A", A), ("B", B)) if r % 2 == 0 else (("B", B), ("A", A))
                     built = {}
@@ -162,6 +165,7 @@ def main(argv=None) -> int:
                         t = time.perf_counter() - t0
                         if r > 0:
                             ts[key].append(t)
+                            ph[key].append({**bvh.phases, **bvh.trace_phases})
                         built[key] = bvh
                         del bvh
                     if r == 0 and not args.no_check and not _same_tree(built["A"], built["B"]):
@@ -172,6 +176,12 @@ def main(argv=None) -> int:
                 print(f"{Path(path).name[:22]:22s} {method:8s} {th}T  A {1e3 * np.median(a):7.1f}  "
                       f"B {1e3 * np.median(b):7.1f} ms  B/A paired median {np.median(b / a):.3f}  "
                       f"(min/min {b.min() / a.min():.3f})", flush=True)
+                if args.phases:
+                    for name in ph["A"][0]:
+                        pa = np.array([p[name] for p in ph["A"]])
+                        pb = np.array([p.get(name, np.nan) for p in ph["B"]])
+                        print(f"{'':22s}   {name:26s} A {1e3 * np.median(pa):7.2f}  B {1e3 * np.median(pb):7.2f} ms  "
+                              f"B/A paired median {np.median(pb / pa):.3f}", flush=True)
     return 1 if bad else 0
 
 

@@ -38,7 +38,7 @@ def _both(v, f, t, growth=0.2, max_references=2.0, loose=0.0, **kw):
     return parts
 
 
-def _assert_same(a, b, plane_groups=0):
+def _assert_same(a, b, n_faces, plane_groups=0):
     ga, gb = _groups(a), _groups(b)
     assert len(ga) == len(gb)
     np.testing.assert_array_equal(a.groups, b.groups)  # same sizes at the same places
@@ -46,12 +46,19 @@ def _assert_same(a, b, plane_groups=0):
         np.testing.assert_array_equal(x, y)
     # the same splits, growths, levels and bytes, but for the one pass's boxes of the sides (4 x 6
     # float32 per group of every level, counted with the level's arrays)
-    by = ("partition_allocated_bytes", "partition_peak_bytes")
+    by = ("partition_allocated_bytes", "partition_peak_bytes", "straddlers_clipped", "straddler_bytes")
     assert {k: v for k, v in a.stats.items() if k not in by} == {k: v for k, v in b.stats.items() if k not in by}
     extra = b.stats["partition_allocated_bytes"] - a.stats["partition_allocated_bytes"]
     # the levels hold 1 + 2 (splits + keeps) groups in all (every group not final has two
-    # children); those of the levels with candidate planes (``plane_groups``) have no side boxes
-    assert extra == 96 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]) - plane_groups)
+    # children); those of the levels with candidate planes (``plane_groups``) have no side boxes.
+    # The one pass also holds each level's straddlers' clipped parts until its finish: 50 bytes a
+    # straddler and 8 per group (+ 1 per pass), and every reference a split adds was a straddler
+    s = b.stats["straddlers_clipped"]
+    assert s >= a.stats["references_after_partition"] - n_faces
+    assert b.stats["straddler_bytes"] >= 50 * s + 8 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]))
+    assert a.stats["straddlers_clipped"] == 0 and a.stats["straddler_bytes"] == 0
+    assert extra == 96 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]) - plane_groups) + b.stats[
+        "straddler_bytes"]
     assert 0 <= b.stats["partition_peak_bytes"] - a.stats["partition_peak_bytes"] <= extra
 
 
@@ -90,7 +97,7 @@ def test_one_pass_partition_equals_decide_then_apply(case):
     if case == "no-growth-capped":
         assert a.stats["references_after_partition"] <= 1.05 * len(f) and a.stats["growths"] > 0
     # the levels with candidate planes hold 1, 2, 4, ... groups: none is final that high up
-    _assert_same(a, b, 2 ** kw["plane_levels"] - 1 if kw.get("n_planes") else 0)
+    _assert_same(a, b, len(f), 2 ** kw["plane_levels"] - 1 if kw.get("n_planes") else 0)
 
 
 def test_one_pass_partition_equals_decide_then_apply_on_a_real_scene():
@@ -100,7 +107,7 @@ def test_one_pass_partition_equals_decide_then_apply_on_a_real_scene():
     v, f = np.ascontiguousarray(m.vertices, np.float32), np.ascontiguousarray(m.faces, np.int32)
     a, b = _both(v, f, 512, mode="mixed")
     assert a.stats["growths"] > 0 and a.stats["split_steps"] > 10
-    _assert_same(a, b)
+    _assert_same(a, b, len(f))
 
 
 def test_marked_rows_finds_every_mark():
@@ -134,7 +141,7 @@ def test_pass_group_partitions_by_centroid_and_bounds_the_disjoint_rows():
     before = np.column_stack([fc[b:b + m], lo[b:b + m], hi[b:b + m]])
     l2, h2, f2 = lo.copy(), hi.copy(), fc.copy()
     side = np.empty((4, 6), np.float32)
-    got_axis, got_plane, mid, n_dl, n_dr = pass_group(l2, h2, f2, b, m, cb, 8, flags, side)
+    got_axis, got_plane, mid, n_dl, n_dr, n_st = pass_group(l2, h2, f2, b, m, cb, 8, flags, side)
     assert (got_axis, got_plane) == (axis, plane2)
     after = np.column_stack([f2[b:b + m], l2[b:b + m], h2[b:b + m]])
     key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
@@ -145,6 +152,7 @@ def test_pass_group_partitions_by_centroid_and_bounds_the_disjoint_rows():
     assert (c[:mid - b] < plane2).all() and not (c[mid - b:] < plane2).any()
     strad = (l2[b:b + m, axis] < p) & (p < h2[b:b + m, axis])
     np.testing.assert_array_equal(flags[b:b + m] == STRADDLER, strad)
+    assert n_st == strad.sum() > 0
     assert (flags[:b] == 0).all() and (flags[b + m:] == 1).all()
     left = np.arange(m) < mid - b
     for k, sel in ((0, left & ~strad), (1, ~left & ~strad)):
@@ -164,6 +172,7 @@ def test_finish_raises_beyond_the_planned_room():
     raises instead of writing into the next group's rows or past a new segment."""
     from bonsai_bvh.builders.split_pass import STRADDLER_SPLIT, finish_group, pass_group
     from bonsai_bvh.builders.split_partition import SPLIT
+    from bonsai_bvh.kernels.clip import split_reference
     from bonsai_bvh.kernels.rows import centroid_bounds
 
     v, f = mixed_mesh(seed=11)
@@ -179,21 +188,26 @@ def test_finish_raises_beyond_the_planned_room():
         cb = np.empty(6, np.float32)
         centroid_bounds(l2, h2, 0, n, cb)
         side = np.empty((4, 6), np.float32)
-        axis, plane2, mid, _, _ = pass_group(l2, h2, f2, 0, n, cb, 8, flags, side)
+        axis, plane2, mid, _, _, _ = pass_group(l2, h2, f2, 0, n, cb, 8, flags, side)
         marked = flags >= 2
         assert marked.sum() > 4
         flags[marked] = STRADDLER_SPLIT  # split them all, whatever the room
+        st = np.flatnonzero(marked)
+        parts = np.empty((st.size, 2, 6), np.float32)
+        l_ok, r_ok = np.zeros(st.size, bool), np.zeros(st.size, bool)
+        for t, r in enumerate(st):
+            l_ok[t], r_ok[t] = split_reference(v, f, f2[r], axis, plane2 * np.float32(0.5), l2[r], h2[r], parts[t])
         children = np.zeros((2, 3), np.int64)
         ccb = np.empty((2, 6), np.float32)
         d_lo, d_hi = np.zeros((12, 3), np.float32), np.zeros((12, 3), np.float32)
         d_fc = np.full(12, -1, np.int32)
         if out:
             with pytest.raises(RuntimeError, match="than the room planned"):
-                finish_group(l2, h2, f2, v, f, 0, n, n, SPLIT, axis, plane2, mid, flags, side, d_lo, d_hi, d_fc, 0, 8,
+                finish_group(l2, h2, f2, 0, n, n, SPLIT, mid, flags, side, parts, l_ok, r_ok, d_lo, d_hi, d_fc, 0, 8,
                              children, ccb)
             assert (d_fc == -1).all()
         else:
             with pytest.raises(RuntimeError, match="more split pieces than the room"):
-                finish_group(l2, h2, f2, v, f, 0, n, n + room, SPLIT, axis, plane2, mid, flags, side, d_lo, d_hi,
+                finish_group(l2, h2, f2, 0, n, n + room, SPLIT, mid, flags, side, parts, l_ok, r_ok, d_lo, d_hi,
                              d_fc, -1, 0, children, ccb)
             assert (f2[n:] == -1).all()  # nothing written past the group's slice

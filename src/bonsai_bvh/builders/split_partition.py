@@ -912,7 +912,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     final_groups = []  # rows (segment, b, n) that no longer change
     total = n0
     n_split = n_keep = growths = levels = n_huge = n_shrunk = 0
-    grown_rows = 0
+    grown_rows = n_straddlers = straddler_bytes = 0
     while level.shape[0]:
         levels += 1
         planes = int(n_planes) if levels <= plane_levels else 0
@@ -928,6 +928,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         scratch = sum(a.nbytes for a in (dec, ranges, out_b, out_cap, children, children_cb)) + (side.nbytes if fused else 0)
         ledger.alloc(scratch)
         parts = _segments(level, ranges, level_cb)
+        pieces = []  # one_pass: per segment, the straddlers' clipped parts (pass_level's result)
         # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
         for s, idx, part_r, part_cb in parts:
             lo, hi, fc, fl = segs[s]
@@ -935,13 +936,16 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             args = (lo, hi, fc, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink))
             if fused:
                 if whole:
-                    pass_level(*args, fl, dec, side)
+                    pieces.append(pass_level(*args, fl, dec, side))
                 else:
                     sub = np.empty((idx.size, N_PASS), np.float64)
                     sub_side = np.empty((idx.size, 4, 6), np.float32)
-                    pass_level(*args, fl, sub, sub_side)
+                    pieces.append(pass_level(*args, fl, sub, sub_side))
                     side[idx] = sub_side
                     dec[idx] = sub
+                ledger.alloc(sum(a.nbytes for a in pieces[-1]))
+                n_straddlers += int(pieces[-1][0].shape[0])
+                straddler_bytes += sum(a.nbytes for a in pieces[-1])
                 continue
             sub = np.empty((n_g if whole else idx.size, N_DEC), np.float64)
             args = args + (bool(aside),)
@@ -972,7 +976,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             new_seg = len(segs) - 1
         # 3. carry the decisions out (FINAL groups are skipped by the kernels)
         d_lower, d_upper, d_face, _ = segs[new_seg] if new_seg >= 0 else segs[0]
-        for s, idx, part_r, _ in parts:
+        for q, (s, idx, part_r, _) in enumerate(parts):
             lo, hi, fc, fl = segs[s]
             whole = idx is None
             if whole:
@@ -983,9 +987,10 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                 sub_c = np.zeros((2 * idx.size, 3), np.int64)
                 sub_cb = np.empty((2 * idx.size, 6), np.float32)
             if fused:
-                finish_level(lo, hi, fc, vertices, faces, part_r, sub_dec, sub_b, sub_cap, fl,
-                             side if whole else np.ascontiguousarray(side[idx]), d_lower, d_upper, d_face, sub_c,
-                             sub_cb)
+                finish_level(lo, hi, fc, part_r, sub_dec, sub_b, sub_cap, fl,
+                             side if whole else np.ascontiguousarray(side[idx]), *pieces[q], d_lower, d_upper,
+                             d_face, sub_c, sub_cb)
+                ledger.free(sum(a.nbytes for a in pieces[q]))
             else:
                 apply_level(lo, hi, fc, vertices, faces, part_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
                             sub_cap, fl, d_lower, d_upper, d_face, sub_c, sub_cb)
@@ -1042,7 +1047,8 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
              "partition_levels": levels, "growths": growths, "grown_rows": grown_rows,
              "reference_capacity": int(capacity), "huge_straddlers_kept": n_huge, "one_piece_shrunk": n_shrunk,
              "partition_peak_bytes": int(ledger.peak), "partition_allocated_bytes": int(ledger.allocated),
-             "partition_result_bytes": int(result_bytes)}
+             "partition_result_bytes": int(result_bytes), "straddlers_clipped": n_straddlers,
+             "straddler_bytes": straddler_bytes}
     segs.clear()
     groups_out = np.ascontiguousarray(np.column_stack([dst, sizes]))
     return Partition(out_lower[:r_total], out_upper[:r_total], out_face[:r_total], groups_out, stats)

@@ -16,7 +16,9 @@ So this module partitions first and decides afterwards, on the straddlers alone:
    bytes, and the costs of keeping all, splitting all and deciding per straddler are computed
    from DL, DR and the straddlers exactly as ``split_partition.evaluate_plane`` does (the same
    formulas on the same boxes, so the same decisions). A straddler chosen for splitting is marked
-   ``STRADDLER_SPLIT``.
+   ``STRADDLER_SPLIT``. Each straddler is clipped once, here: its two parts are kept for the
+   finish (:func:`pass_level` runs the level's passes, counts their straddlers, and then the
+   decisions, each group's into its own entries of one array).
 3. **Finish** (:func:`finish_group`, after the driver has applied the reference cap and planned
    the growth): KEEP needs no move at all (the pass made the plain partition). SPLIT closes the
    straddlers' holes on each side with rows from the inner end of that side (a few moves), which
@@ -29,7 +31,10 @@ So this module partitions first and decides afterwards, on the straddlers alone:
 A level's groups are taken largest first (the order changes no result). Measured (``ab.py``, 6
 scenes, 5-7 rounds, build + structure of bonsais against the decide-then-apply levels): x0.82-0.87
 at 1 thread and x0.80-0.92 at 2 for the one pass, then x0.95-0.97 and x0.92-0.95 for the partial
-move; Crytek Sponza's split partition 48 -> 20 ms at 2 threads in all.
+move; Crytek Sponza's split partition 48 -> 20 ms at 2 threads in all. Clipping each straddler
+once instead of again in the finish (``ab.py --phases``, 9 rounds): the split partition x0.83 /
+x0.91 (Breakfast Room, 1 / 2 threads), x0.91 / x0.88 (Crytek Sponza), x0.99 / x1.02 (Sibenik,
+whose levels are dominated by their fixed costs); the whole build x0.96-0.99.
 
 The final groups hold the same references as ``split_partition``'s decide and apply path
 (``split_partition(..., one_pass=False)``, kept as the reference for the tests), in another row
@@ -120,16 +125,16 @@ def marked_rows(flags, b, e):
 
 @kernel
 def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
-    """Step 1 for group ``[b, b + n)``: returns ``(axis, plane2, mid, n_dl, n_dr)`` after the Hoare
-    partition by centroid side of the midpoint plane (``axis`` -1, rows untouched, when the group
-    holds at most ``t_max`` references or all its centroids coincide); ``mid`` is the first row of
-    the right side. ``side_cb`` (float32 ``(4, 6)``) gets the boxes of DL and DR, then the
+    """Step 1 for group ``[b, b + n)``: returns ``(axis, plane2, mid, n_dl, n_dr, n_st)`` after the
+    Hoare partition by centroid side of the midpoint plane (``axis`` -1, rows untouched, when the
+    group holds at most ``t_max`` references or all its centroids coincide); ``mid`` is the first
+    row of the right side, ``n_st`` the number of straddlers marked. ``side_cb`` (float32 ``(4, 6)``) gets the boxes of DL and DR, then the
     doubled-centroid bounds of the left and the right rows that do not straddle."""
     if n <= t_max:
-        return -1, np.float32(0), b, 0, 0
+        return -1, np.float32(0), b, 0, 0, 0
     axis, plane2 = midpoint_plane(cb)
     if axis < 0:
-        return -1, np.float32(0), b, 0, 0
+        return -1, np.float32(0), b, 0, 0, 0
     p = plane2 * np.float32(0.5)
     box_l = splat8f(-INF32)
     box_r = splat8f(-INF32)
@@ -200,17 +205,21 @@ def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
     _box_from_acc(box_r, side_cb[1])
     _box_from_acc(cen_l, side_cb[2])
     _box_from_acc(cen_r, side_cb[3])
-    return axis, plane2, i, n_dl, n_dr
+    return axis, plane2, i, n_dl, n_dr, n - n_dl - n_dr
 
 
 @kernel
 def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, st, mode, huge, shrink,
-                      flags, side_cb, out):
+                      flags, side_cb, out, parts, l_ok, r_ok):
     """Steps 2-4 for a group after :func:`pass_group`, on its straddlers ``st`` (positions,
     ascending; those below ``mid`` have their centroid on the left): the decision row ``out`` (the
     ``D_*`` columns of ``split_partition``), and ``flags[r] = STRADDLER_SPLIT`` for each straddler
     a SPLIT splits (or shrinks to its one piece). The same costs as
-    ``split_partition.evaluate_plane`` without huge rows set aside."""
+    ``split_partition.evaluate_plane`` without huge rows set aside.
+
+    Each straddler ``st[t]`` is clipped here once, into ``parts[t]`` (float32 ``(2, 6)``: the
+    parts below and above the plane) and ``l_ok[t]``, ``r_ok[t]`` (bool: the part exists); a huge
+    straddler is not clipped (both False). :func:`finish_group` takes its pieces from there."""
     p = plane2 * np.float32(0.5)
     boxes = np.empty((8, 6), np.float32)
     ol, orr, sl, sr, ml, mr, whole, gb = (boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6],
@@ -236,16 +245,14 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
         for bx in (dr, ol, orr):
             grow_box(gb, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5])
         huge_area = huge * box_area(gb)
-    # each straddler clipped once: its two parts serve both costs below
-    parts = np.empty((n_s, 2, 6), np.float32)
-    l_ok = np.zeros(n_s, np.bool_)
-    r_ok = np.zeros(n_s, np.bool_)
+    # each straddler clipped once: its two parts serve both costs below and the finish
     is_huge = np.zeros(n_s, np.bool_)
     for t in range(n_s):
         r = st[t]
         if huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
                                             upper[r, 2]) > huge_area:
             is_huge[t] = True
+            l_ok[t] = r_ok[t] = False
         else:
             l_ok[t], r_ok[t] = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], parts[t])
     n_sl = n_sr = n_two = n_huge = 0
@@ -383,9 +390,21 @@ def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mo
     a level in one segment: ``out`` gets one row of ``N_PASS`` decisions per group, ``side_cb`` one
     ``(4, 6)`` block (the boxes of DL and DR, the centroid bounds of the two sides' disjoint
     rows). The groups are taken largest first (a level often holds one group far larger than the
-    others; the order changes no result)."""
+    others; the order changes no result).
+
+    Returns the straddlers' clipped parts for :func:`finish_level`: ``(parts, l_ok, r_ok, first)``,
+    float32 ``(S, 2, 6)``, bool ``(S,)`` twice and int64 ``(G + 1,)``, where group ``g``'s
+    straddlers, ascending by row, are entries ``[first[g], first[g + 1])``. The passes run first
+    and count the straddlers, then the decisions, each group's into its entries (clipping a
+    straddler again in the finish took about a third of the finish on Crytek Sponza)."""
     n_g = groups.shape[0]
     order = np.argsort(-groups[:, 1])
+    p_axis = np.empty(n_g, np.int64)
+    p_plane = np.empty(n_g, np.float32)
+    p_mid = np.empty(n_g, np.int64)
+    p_dl = np.empty(n_g, np.int64)
+    p_dr = np.empty(n_g, np.int64)
+    n_st = np.zeros(n_g, np.int64)
     counter = new_counter()
     for _w in prange(workers(n_g)):
         while True:
@@ -393,18 +412,40 @@ def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mo
             if k < 0:
                 break
             g = order[k]
+            axis, plane2, mid, n_dl, n_dr, m = pass_group(lower, upper, face, groups[g, 0], groups[g, 1],
+                                                          groups_cb[g], t_max, flags, side_cb[g])
+            p_axis[g], p_plane[g], p_mid[g], p_dl[g], p_dr[g] = axis, plane2, mid, n_dl, n_dr
+            if axis < 0:
+                for c in range(N_PASS):
+                    out[g, c] = 0.0
+                out[g, D_ACTION] = FINAL
+            else:
+                n_st[g] = m
+    first = np.zeros(n_g + 1, np.int64)
+    for g in range(n_g):
+        first[g + 1] = first[g] + n_st[g]
+    total = first[n_g]
+    parts = np.empty((total, 2, 6), np.float32)
+    l_ok = np.zeros(total, np.bool_)
+    r_ok = np.zeros(total, np.bool_)
+    counter = new_counter()
+    for _w in prange(workers(n_g)):
+        while True:
+            k = next_task(counter, n_g)
+            if k < 0:
+                break
+            g = order[k]
+            if p_axis[g] < 0:
+                continue
             b = groups[g, 0]
             n = groups[g, 1]
-            axis, plane2, mid, n_dl, n_dr = pass_group(lower, upper, face, b, n, groups_cb[g], t_max, flags,
-                                                       side_cb[g])
-            if axis < 0:
-                for k in range(N_PASS):
-                    out[g, k] = 0.0
-                out[g, D_ACTION] = FINAL
-                continue
+            f0 = first[g]
+            f1 = first[g + 1]
             st = marked_rows(flags, b, b + n)
-            decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, st, mode, huge,
-                              shrink, flags, side_cb[g], out[g])
+            decide_straddlers(lower, upper, face, vertices, faces, n, p_axis[g], p_plane[g], p_mid[g], p_dl[g],
+                              p_dr[g], st, mode, huge, shrink, flags, side_cb[g], out[g], parts[f0:f1],
+                              l_ok[f0:f1], r_ok[f0:f1])
+    return parts, l_ok, r_ok, first
 
 
 @kernel
@@ -416,13 +457,14 @@ def _centroid_into(cb, lo, hi):
 
 
 @kernel
-def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, plane2, mid, flags, side_cb, d_lower,
-                 d_upper, d_face, d, d_cap, children, children_cb):
+def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, parts, l_ok, r_ok, d_lower, d_upper,
+                 d_face, d, d_cap, children, children_cb):
     """Step 3 (see the module docstring) for a group that :func:`pass_group` partitioned and the
     driver decided ``action`` (KEEP or SPLIT) for: the two children as ``(b, n, cap)`` rows and
-    their centroid bounds. ``d >= 0``: the SPLIT does not fit in the slice ``[b, b + cap)``; the
+    their centroid bounds. ``parts``, ``l_ok``, ``r_ok``: the pieces of the group's straddlers, in
+    row order, as :func:`decide_straddlers` clipped them (read for those marked
+    ``STRADDLER_SPLIT``). ``d >= 0``: the SPLIT does not fit in the slice ``[b, b + cap)``; the
     left set keeps all of it and the right set goes to rows ``[d, d + d_cap)`` of ``d_*``."""
-    p = plane2 * np.float32(0.5)
     st = marked_rows(flags, b, b + n)
     n_s = st.shape[0]
     e = b + n
@@ -482,12 +524,13 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
         l_face = np.empty(n_s, np.int32)
         r_box = np.empty((n_s, 6), np.float32)
         r_face = np.empty(n_s, np.int32)
-        pieces = np.empty((2, 6), np.float32)
         n_lo = n_ro = 0
         for t in range(n_s):
             lok = rok = False
             if s_split[t]:
-                lok, rok = split_reference(vertices, faces, s_face[t], axis, p, s_lower[t], s_upper[t], pieces)
+                lok = l_ok[t]
+                rok = r_ok[t]
+            pieces = parts[t]
             if lok or rok:
                 if lok:
                     for c in range(6):
@@ -573,11 +616,13 @@ def finish_group(lower, upper, face, vertices, faces, b, n, cap, action, axis, p
 
 
 @parallel_kernel
-def finish_level(lower, upper, face, vertices, faces, groups, decisions, out_b, out_cap, flags, side_cb, d_lower,
-                 d_upper, d_face, children, children_cb):
+def finish_level(lower, upper, face, groups, decisions, out_b, out_cap, flags, side_cb, parts, l_ok, r_ok, first,
+                 d_lower, d_upper, d_face, children, children_cb):
     """:func:`finish_group` for every group of a level in one segment that is split (action KEEP or
     SPLIT); ``out_b[g] >= 0`` sends the right set of group ``g`` to ``d_*`` at ``out_b[g]``
-    (``out_cap[g]`` rows). The groups are taken largest first, as in :func:`pass_level`."""
+    (``out_cap[g]`` rows). ``parts``, ``l_ok``, ``r_ok``, ``first``: the straddlers' pieces as
+    :func:`pass_level` returned them. The groups are taken largest first, as in
+    :func:`pass_level`."""
     n_g = groups.shape[0]
     order = np.argsort(-groups[:, 1])
     counter = new_counter()
@@ -590,7 +635,8 @@ def finish_level(lower, upper, face, vertices, faces, groups, decisions, out_b, 
             a = int(decisions[g, D_ACTION])
             if a == FINAL:
                 continue
-            finish_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups[g, 2], a,
-                         int(decisions[g, D_AXIS]), np.float32(decisions[g, D_PLANE]), int(decisions[g, D_MID]),
-                         flags, side_cb[g], d_lower, d_upper, d_face, out_b[g], out_cap[g],
-                         children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+            f0 = first[g]
+            f1 = first[g + 1]
+            finish_group(lower, upper, face, groups[g, 0], groups[g, 1], groups[g, 2], a, int(decisions[g, D_MID]),
+                         flags, side_cb[g], parts[f0:f1], l_ok[f0:f1], r_ok[f0:f1], d_lower, d_upper, d_face,
+                         out_b[g], out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
