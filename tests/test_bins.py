@@ -58,6 +58,15 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     np.testing.assert_array_equal(xs[0][:, :nb, 4:7][fx], sx[0][:, :nb, 3:6][fx])
     bins.clear_row_bins(vs[0], vs[1], nb)
     bins.accumulate_row_bins(rows, b, e, cb, vs[5], nb, vs[0], vs[1])
+    # the counts kept in the bins' spare lane while binning: the same bins (lanes 0-6) and counts
+    cs = binned.new_row_scratch(32)
+    cs[0].fill(np.float32(7.0))
+    cs[1].fill(-5)
+    binned.bin_scales(cb, nb, cs[5])
+    bins.accumulate_counted_bins(rows, b, e, cb, cs[5], nb, cs[0], cs[1])
+    used = vs[5][:3] != 0
+    np.testing.assert_array_equal(cs[1][used, :nb], vs[1][used, :nb])
+    np.testing.assert_array_equal(cs[0][used, :nb, :7], vs[0][used, :nb, :7])
     np.testing.assert_array_equal(vs[1][:, :nb], sc[1][:, :nb])
     np.testing.assert_array_equal(-vs[0][:, :nb, :3][filled], sc[0][:, :nb, :3][filled])
     np.testing.assert_array_equal(vs[0][:, :nb, 4:7][filled], sc[0][:, :nb, 3:6][filled])

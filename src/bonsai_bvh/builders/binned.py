@@ -47,8 +47,8 @@ from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from ..kernels.bins import (accumulate_row_bins, bin_index, clear_row_bins, pack_rows, partition_row_bins, rows_box,
-                            rows_centroid_bounds, sweep_row_bins, unpack_rows)
+from ..kernels.bins import (COUNT_LANE_MAX, accumulate_counted_bins, accumulate_row_bins, bin_index, clear_row_bins,
+                            pack_rows, partition_row_bins, rows_box, rows_centroid_bounds, sweep_row_bins, unpack_rows)
 from ..kernels.rows import add_centroid, grow_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
 
@@ -240,7 +240,9 @@ def split_node(rows, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bi
     area = half_area(p_lower[s, 0], p_lower[s, 1], p_lower[s, 2], p_upper[s, 0], p_upper[s, 1], p_upper[s, 2])
     nb = bins_for(n, n_bins)
     bin_scales(cb, nb, scales)
-    if not binned:
+    if not binned and n < COUNT_LANE_MAX:
+        accumulate_counted_bins(rows, b, e, cb, scales, nb, bins, bins_n)
+    elif not binned:
         clear_row_bins(bins, bins_n, nb)
         accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n)
     axis, split_bin, sum_an = sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child)

@@ -5,7 +5,9 @@ as its int32 bits). With the lower corner negated, the union of boxes is one 8-l
 doubled centroid is ``upper - (-lower)`` in the low four lanes of ``hi - lo``; a row moves with one
 32-byte load and store. Per reference, binning is one centroid and bin-index computation for the
 three axes at once (subtract, multiply, clamp in float, convert) and three vector maxima into the
-bins; the bin sweep keeps its running boxes in vectors. The values are those of the scalar kernels
+bins; the bin sweep keeps its running boxes in vectors. Below :data:`COUNT_LANE_MAX` references a
+node counts into lane 7 of its bins' rows while binning (:func:`accumulate_counted_bins`): the
+count incremented in memory was the binning loop's hottest spot. The values are those of the scalar kernels
 of ``builders/binned.py`` (``accumulate_bins``, ``sweep_bins``, ``partition_rows``), which stay as
 their reference (``tests/test_bins.py``), so the trees are the same. The SBVH, whose references
 are ``(n, 3)`` arrays, bins with ``accumulate_xyz_bins`` and sweeps with ``sweep_row_bins``.
@@ -23,7 +25,7 @@ from numba.extending import intrinsic
 
 from .jit import inline, kernel, parallel_kernel
 from .simd import (Vec, load4f, load8f, row_half_area, splat4f, splat8f, store8f, vadd, vconcat, vget, vmax, vmin, vmul,
-                   vset, vsub)
+                   vselect, vset, vsub)
 
 INF32 = np.float32(np.inf)
 F0 = np.float32(0.0)
@@ -190,6 +192,51 @@ def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
     for i in range(b, e):
         j = bin_index4(centroid4(rows, i), cmin4, scale4, top4)
         add_to_bins(bins, bins_n, load8f(rows, ROW * i), j, use0, use1, use2)
+
+
+COUNT_LANE_MAX = 1 << 24
+"""Nodes below this many references count into the bins' spare lane (float32 counts are exact
+up to 2^24), :func:`accumulate_counted_bins`; larger ones use the count arrays."""
+
+
+@inline
+def _grow_counted(bins, off, row, one7):
+    """Bin row ``bins.flat[off : off + 8]`` grown by the box ``row`` in lanes 0-6 and counted in
+    lane 7 (``one7``: 1 there, 0 elsewhere)."""
+    old = load8f(bins, off)
+    store8f(bins, off, vselect(0x7F, vmax(old, row), vadd(old, one7)))
+
+
+@inline
+def accumulate_counted_bins(rows, b, e, cb, scales, nb, bins, bins_n):
+    """:func:`clear_row_bins` and :func:`accumulate_row_bins` in one, each bin's count kept in
+    lane 7 of its row (unused by the boxes) while the references are added, then written to
+    ``bins_n``: the same bins and counts. A count incremented in memory per reference and axis
+    was the hottest spot of the binning loop (its load waits on the previous reference's store).
+    ``e - b`` must be below :data:`COUNT_LANE_MAX`."""
+    stride = bins.shape[1]
+    for a in range(3):
+        for j in range(nb):
+            for k in range(ROW - 1):
+                bins[a, j, k] = -INF32
+            bins[a, j, ROW - 1] = F0
+    cmin4 = load4f(cb, 0)
+    scale4 = load4f(scales, 0)
+    top4 = splat4f(np.float32(nb - 1))
+    use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
+    one7 = vset(splat8f(F0), ROW - 1, np.float32(1.0))
+    for i in range(b, e):
+        j = bin_index4(centroid4(rows, i), cmin4, scale4, top4)
+        row = load8f(rows, ROW * i)
+        if use0:
+            _grow_counted(bins, vget(j, 0) * ROW, row, one7)
+        if use1:
+            _grow_counted(bins, (stride + vget(j, 1)) * ROW, row, one7)
+        if use2:
+            _grow_counted(bins, (2 * stride + vget(j, 2)) * ROW, row, one7)
+    for a in range(3):
+        for j in range(nb):
+            bins_n[a, j] = np.int64(bins[a, j, ROW - 1])
 
 
 @inline
