@@ -28,6 +28,9 @@ import bonsai_bvh
 from bonsai_bvh._runtime import thread_limit
 from bonsai_bvh.io import load_mesh
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ab import _same_tree  # noqa: E402  (the trees' comparison of benchmarks/ab.py)
+
 
 def _timed(mesh, method, threads):
     t0 = time.perf_counter()
@@ -37,18 +40,12 @@ def _timed(mesh, method, threads):
     return time.perf_counter() - t0, {**bvh.phases, **bvh.trace_phases}, bvh
 
 
-def _same(a, b) -> bool:
-    return (np.array_equal(a.nodes.lower, b.nodes.lower) and np.array_equal(a.nodes.upper, b.nodes.upper)
-            and np.array_equal(a.nodes.first, b.nodes.first) and np.array_equal(a.nodes.count, b.nodes.count)
-            and np.array_equal(a.prim_ids, b.prim_ids))
-
-
 def scaling(mesh, method, lo, hi, rounds):
     """``{"speedup": median of time(lo) / time(hi) per round, "time_lo", "time_hi": medians (s),
     "phases": {phase: [median time at lo, at hi, paired speed-up]}, "same_tree": bool}``."""
     _, _, a = _timed(mesh, method, lo)  # warm-up (compilation), and the trees compared
     _, _, b = _timed(mesh, method, hi)
-    same = _same(a, b)
+    same = _same_tree(a, b)
     del a, b
     t = {lo: [], hi: []}
     ph = {lo: [], hi: []}

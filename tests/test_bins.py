@@ -64,9 +64,8 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     cs[1].fill(-5)
     binned.bin_scales(cb, nb, cs[5])
     bins.accumulate_counted_bins(rows, b, e, cb, cs[5], nb, cs[0], cs[1])
-    used = vs[5][:3] != 0
-    np.testing.assert_array_equal(cs[1][used, :nb], vs[1][used, :nb])
-    np.testing.assert_array_equal(cs[0][used, :nb, :7], vs[0][used, :nb, :7])
+    np.testing.assert_array_equal(cs[1][:, :nb], vs[1][:, :nb])  # an axis not binned: counts 0, boxes empty
+    np.testing.assert_array_equal(cs[0][:, :nb, :7], vs[0][:, :nb, :7])
     np.testing.assert_array_equal(vs[1][:, :nb], sc[1][:, :nb])
     np.testing.assert_array_equal(-vs[0][:, :nb, :3][filled], sc[0][:, :nb, :3][filled])
     np.testing.assert_array_equal(vs[0][:, :nb, 4:7][filled], sc[0][:, :nb, 3:6][filled])

@@ -928,7 +928,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         scratch = sum(a.nbytes for a in (dec, ranges, out_b, out_cap, children, children_cb)) + (side.nbytes if fused else 0)
         ledger.alloc(scratch)
         parts = _segments(level, ranges, level_cb)
-        pieces = []  # one_pass: per segment, the straddlers' clipped parts (pass_level's result)
+        pieces, piece_bytes = [], []  # one_pass: per segment, the straddlers' clipped parts (pass_level's result)
         # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
         for s, idx, part_r, part_cb in parts:
             lo, hi, fc, fl = segs[s]
@@ -943,9 +943,10 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                     pieces.append(pass_level(*args, fl, sub, sub_side))
                     side[idx] = sub_side
                     dec[idx] = sub
-                ledger.alloc(sum(a.nbytes for a in pieces[-1]))
+                piece_bytes.append(sum(a.nbytes for a in pieces[-1]))
+                ledger.alloc(piece_bytes[-1])
                 n_straddlers += int(pieces[-1][0].shape[0])
-                straddler_bytes += sum(a.nbytes for a in pieces[-1])
+                straddler_bytes += piece_bytes[-1]
                 continue
             sub = np.empty((n_g if whole else idx.size, N_DEC), np.float64)
             args = args + (bool(aside),)
@@ -990,7 +991,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                 finish_level(lo, hi, fc, part_r, sub_dec, sub_b, sub_cap, fl,
                              side if whole else np.ascontiguousarray(side[idx]), *pieces[q], d_lower, d_upper,
                              d_face, sub_c, sub_cb)
-                ledger.free(sum(a.nbytes for a in pieces[q]))
+                ledger.free(piece_bytes[q])
             else:
                 apply_level(lo, hi, fc, vertices, faces, part_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
                             sub_cap, fl, d_lower, d_upper, d_face, sub_c, sub_cb)
