@@ -58,14 +58,29 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     np.testing.assert_array_equal(xs[0][:, :nb, 4:7][fx], sx[0][:, :nb, 3:6][fx])
     bins.clear_row_bins(vs[0], vs[1], nb)
     bins.accumulate_row_bins(rows, b, e, cb, vs[5], nb, vs[0], vs[1])
-    # the counts kept in the bins' spare lane while binning: the same bins (lanes 0-6) and counts
-    cs = binned.new_row_scratch(32)
-    cs[0].fill(np.float32(7.0))
-    cs[1].fill(-5)
-    binned.bin_scales(cb, nb, cs[5])
-    bins.accumulate_counted_bins(rows, b, e, cb, cs[5], nb, cs[0], cs[1])
-    np.testing.assert_array_equal(cs[1][:, :nb], vs[1][:, :nb])  # an axis not binned: counts 0, boxes empty
-    np.testing.assert_array_equal(cs[0][:, :nb, :7], vs[0][:, :nb, :7])
+    # the counts live in lane 7 of the bins' rows, as int32 bits (an axis not binned: counts 0)
+    np.testing.assert_array_equal(vs[0][:, :nb, 7].view(np.int32), vs[1][:, :nb])
+    # bins holding earlier rows grow by later ones (bin_root's chunks): in two parts, or two sets
+    # of bins merged, the same boxes and counts
+    for m in (b, b + 1, (b + e) // 2, e):
+        ps, qs = binned.new_row_scratch(32), binned.new_row_scratch(32)
+        ps[0].fill(np.float32(7.0))
+        ps[1].fill(-5)
+        ps[5][:], qs[5][:] = vs[5], vs[5]
+        bins.clear_row_bins(ps[0], ps[1], nb)
+        bins.accumulate_row_bins(rows, b, m, cb, ps[5], nb, ps[0], ps[1])
+        bins.clear_row_bins(qs[0], qs[1], nb)
+        bins.accumulate_row_bins(rows, m, e, cb, qs[5], nb, qs[0], qs[1])
+        merged = binned.new_row_scratch(32)
+        bins.clear_row_bins(merged[0], merged[1], nb)
+        bins.merge_row_bins(merged[0], merged[1], ps[0], nb)
+        bins.merge_row_bins(merged[0], merged[1], qs[0], nb)
+        bins.accumulate_row_bins(rows, m, e, cb, ps[5], nb, ps[0], ps[1])
+        for got in (ps, merged):
+            np.testing.assert_array_equal(got[1][:, :nb], vs[1][:, :nb])
+            np.testing.assert_array_equal(got[0][:, :nb, 7].view(np.int32), vs[1][:, :nb])
+            np.testing.assert_array_equal(got[0][:, :nb, :3], vs[0][:, :nb, :3])
+            np.testing.assert_array_equal(got[0][:, :nb, 4:7], vs[0][:, :nb, 4:7])
     np.testing.assert_array_equal(vs[1][:, :nb], sc[1][:, :nb])
     np.testing.assert_array_equal(-vs[0][:, :nb, :3][filled], sc[0][:, :nb, :3][filled])
     np.testing.assert_array_equal(vs[0][:, :nb, 4:7][filled], sc[0][:, :nb, 3:6][filled])

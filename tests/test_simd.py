@@ -247,6 +247,28 @@ def test_int_loads_reinterpret_a_float_record():
     np.testing.assert_array_equal(out_i[:8], np.arange(8) - 4)
 
 
+@njit(cache=False)
+def _bitcasts(f, i, out_i, out_f, out_i4, out_f4):
+    S.store8i(out_i, 0, S.as_ints(S.load8f(f, 0)))
+    S.store8f(out_f, 0, S.as_floats(S.load8i(i, 0)))
+    S.store4i(out_i4, 0, S.as_ints(S.load4f(f, 0)))
+    S.store4f(out_f4, 0, S.as_floats(S.vadd(S.as_ints(S.load4f(f, 0)), S.load4i(i, 0))))
+
+
+def test_bitcasts_keep_the_bits():
+    """``as_ints`` / ``as_floats`` reinterpret the bits (numpy's ``view``), NaN and infinity
+    included, and int arithmetic on them is arithmetic on the bits (the bins count that way)."""
+    f = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1.5, -1e-40, 3e38], np.float32)
+    i = np.array([0, 1, -1, 7, 2**31 - 1, -(2**31), 12345, 0x7F800000], np.int32)
+    out_i, out_f = np.empty(8, np.int32), np.empty(8, np.float32)
+    out_i4, out_f4 = np.empty(4, np.int32), np.empty(4, np.float32)
+    _bitcasts(f, i, out_i, out_f, out_i4, out_f4)
+    np.testing.assert_array_equal(out_i, f.view(np.int32))
+    np.testing.assert_array_equal(out_f.view(np.int32), i)
+    np.testing.assert_array_equal(out_i4, f[:4].view(np.int32))
+    np.testing.assert_array_equal(out_f4.view(np.int32), f[:4].view(np.int32) + i[:4])
+
+
 def test_native_lanes():
     assert S.native_lanes() in (4, 8)
 

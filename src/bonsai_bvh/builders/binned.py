@@ -47,8 +47,8 @@ from ..options import BinnedOptions
 from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
-from ..kernels.bins import (COUNT_LANE_MAX, accumulate_counted_bins, accumulate_row_bins, bin_index, clear_row_bins,
-                            pack_rows, partition_row_bins, rows_box, rows_centroid_bounds, sweep_row_bins, unpack_rows)
+from ..kernels.bins import (accumulate_row_bins, bin_index, clear_row_bins, merge_row_bins, pack_rows, partition_row_bins,
+                            rows_box, rows_centroid_bounds, sweep_row_bins, unpack_rows)
 from ..kernels.rows import add_centroid, grow_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
 
@@ -240,9 +240,7 @@ def split_node(rows, s, b, e, side, cb, p_lower, p_upper, p_first, p_count, n_bi
     area = half_area(p_lower[s, 0], p_lower[s, 1], p_lower[s, 2], p_upper[s, 0], p_upper[s, 1], p_upper[s, 2])
     nb = bins_for(n, n_bins)
     bin_scales(cb, nb, scales)
-    if not binned and n < COUNT_LANE_MAX:
-        accumulate_counted_bins(rows, b, e, cb, scales, nb, bins, bins_n)
-    elif not binned:
+    if not binned:
         clear_row_bins(bins, bins_n, nb)
         accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n)
     axis, split_bin, sum_an = sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child)
@@ -368,11 +366,7 @@ def bin_root(rows, n_bins, n_chunks):
         accumulate_row_bins(rows, min(n, k * step), min(n, (k + 1) * step), cb, scales, nb, p_bins[k], p_n[k])
     clear_row_bins(bins, bins_n, nb)
     for k in range(n_chunks):
-        for a in range(3):
-            for j in range(nb):
-                bins_n[a, j] += p_n[k, a, j]
-                for c in range(8):
-                    bins[a, j, c] = max(bins[a, j, c], p_bins[k, a, j, c])
+        merge_row_bins(bins, bins_n, p_bins[k], nb)
     return scratch, cb
 
 

@@ -5,10 +5,9 @@ as its int32 bits). With the lower corner negated, the union of boxes is one 8-l
 doubled centroid is ``upper - (-lower)`` in the low four lanes of ``hi - lo``; a row moves with one
 32-byte load and store. Per reference, binning is one centroid and bin-index computation for the
 three axes at once (subtract, multiply, clamp in float, convert) and three vector maxima into the
-bins; the bin sweep keeps its running boxes in vectors. Below :data:`COUNT_LANE_MAX` references a
-node counts into lane 7 of its bins' rows while binning (:func:`accumulate_counted_bins`): the
-count incremented in memory was the binning loop's hottest spot. The values are those of the scalar kernels
-of ``builders/binned.py`` (``accumulate_bins``, ``sweep_bins``, ``partition_rows``), which stay as
+bins, each bin's count kept as an int32 in lane 7 of its row (one vector add; a count incremented
+in memory was the binning loop's hottest spot); the bin sweep keeps its running boxes in vectors.
+The values are those of the scalar kernels of ``builders/binned.py`` (``accumulate_bins``, ``sweep_bins``, ``partition_rows``), which stay as
 their reference (``tests/test_bins.py``), so the trees are the same. The SBVH, whose references
 are ``(n, 3)`` arrays, bins with ``accumulate_xyz_bins`` and sweeps with ``sweep_row_bins``.
 
@@ -24,8 +23,8 @@ from numba import prange
 from numba.extending import intrinsic
 
 from .jit import inline, kernel, parallel_kernel
-from .simd import (Vec, load4f, load8f, row_half_area, splat4f, splat8f, store8f, vadd, vconcat, vget, vmax, vmin, vmul,
-                   vselect, vset, vsub)
+from .simd import (Vec, as_floats, as_ints, load4f, load8f, row_half_area, splat4f, splat8f, splat8i, store8f, vadd,
+                   vconcat, vget, vmax, vmin, vmul, vselect, vset, vsub)
 
 INF32 = np.float32(np.inf)
 F0 = np.float32(0.0)
@@ -125,12 +124,14 @@ def rows_box(rows, b, e, out):
 
 @inline
 def clear_row_bins(bins, bins_n, nb):
-    """Empty the first ``nb`` bins of each axis (rows of -inf: the empty box)."""
+    """Empty the first ``nb`` bins of each axis: lanes 0-6 of a bin's row -inf (the empty box),
+    lane 7 its count 0 (an int32 zero has the bits of 0.0f), and ``bins_n`` 0."""
     for a in range(3):
         for j in range(nb):
             bins_n[a, j] = 0
-            for k in range(ROW):
+            for k in range(ROW - 1):
                 bins[a, j, k] = -INF32
+            bins[a, j, ROW - 1] = F0
 
 
 @inline
@@ -163,80 +164,65 @@ def grow_row(arr, off, row):
 
 
 @inline
-def add_to_bins(bins, bins_n, row, j, use0, use1, use2):
-    """Count the reference ``row`` into bin ``j[a]`` (an int vector) of every used axis ``a`` and
-    grow that bin by it."""
+def count_into_bin(bins, off, row, one7):
+    """Bin row ``bins.flat[off : off + 8]`` grown by the box ``row`` (lanes 0-6, one vector maximum)
+    and its count, lane 7 read as an int32, raised by one (``one7``: an int vector, 1 in lane 7 and
+    0 elsewhere): one vector add and blend, no count incremented in memory."""
+    old = load8f(bins, off)
+    store8f(bins, off, vselect(0x7F, vmax(old, row), as_floats(vadd(as_ints(old), one7))))
+
+
+@inline
+def add_to_bins(bins, row, j, use0, use1, use2, one7):
+    """Count the reference ``row`` into bin ``j[a]`` (an int vector) of every used axis ``a``."""
     stride = bins.shape[1]
     if use0:
-        k = vget(j, 0)
-        bins_n[0, k] += 1
-        grow_row(bins, k * ROW, row)
+        count_into_bin(bins, vget(j, 0) * ROW, row, one7)
     if use1:
-        k = vget(j, 1)
-        bins_n[1, k] += 1
-        grow_row(bins, (stride + k) * ROW, row)
+        count_into_bin(bins, (stride + vget(j, 1)) * ROW, row, one7)
     if use2:
-        k = vget(j, 2)
-        bins_n[2, k] += 1
-        grow_row(bins, (2 * stride + k) * ROW, row)
+        count_into_bin(bins, (2 * stride + vget(j, 2)) * ROW, row, one7)
+
+
+@inline
+def read_bin_counts(bins, bins_n, nb):
+    """``bins_n[a, j]`` = the count in lane 7 of bin ``j`` of axis ``a`` (its int32 bits)."""
+    stride = bins.shape[1]
+    for a in range(3):
+        for j in range(nb):
+            bins_n[a, j] = vget(as_ints(load8f(bins, (a * stride + j) * ROW)), ROW - 1)
 
 
 @inline
 def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
-    """Add rows ``[b, e)`` to the bins of every axis with a non-zero scale (cleared or holding
-    earlier rows)."""
+    """Add rows ``[b, e)`` to the bins of every axis with a non-zero scale (cleared by
+    :func:`clear_row_bins` or holding earlier rows), then copy the bins' counts to ``bins_n``.
+    A count incremented in memory per reference and axis was the binning loop's hottest spot (its
+    load waits on the previous reference's store); it is kept in lane 7 of the bin's row instead,
+    an exact int32 (:func:`count_into_bin`)."""
     cmin4 = load4f(cb, 0)  # cb[0:3] (lane 3 is cb[3], unused)
     scale4 = load4f(scales, 0)  # scales has 4 entries, the last 0
     top4 = splat4f(np.float32(nb - 1))
     use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
+    one7 = vset(splat8i(0), ROW - 1, 1)
     for i in range(b, e):
         j = bin_index4(centroid4(rows, i), cmin4, scale4, top4)
-        add_to_bins(bins, bins_n, load8f(rows, ROW * i), j, use0, use1, use2)
-
-
-COUNT_LANE_MAX = 1 << 24
-"""Nodes below this many references count into the bins' spare lane (float32 counts are exact
-up to 2^24), :func:`accumulate_counted_bins`; larger ones use the count arrays."""
+        add_to_bins(bins, load8f(rows, ROW * i), j, use0, use1, use2, one7)
+    read_bin_counts(bins, bins_n, nb)
 
 
 @inline
-def _grow_counted(bins, off, row, one7):
-    """Bin row ``bins.flat[off : off + 8]`` grown by the box ``row`` in lanes 0-6 and counted in
-    lane 7 (``one7``: 1 there, 0 elsewhere)."""
-    old = load8f(bins, off)
-    store8f(bins, off, vselect(0x7F, vmax(old, row), vadd(old, one7)))
-
-
-@inline
-def accumulate_counted_bins(rows, b, e, cb, scales, nb, bins, bins_n):
-    """:func:`clear_row_bins` and :func:`accumulate_row_bins` in one, each bin's count kept in
-    lane 7 of its row (unused by the boxes) while the references are added, then written to
-    ``bins_n``: the same bins and counts. A count incremented in memory per reference and axis
-    was the hottest spot of the binning loop (its load waits on the previous reference's store).
-    ``e - b`` must be below :data:`COUNT_LANE_MAX`."""
+def merge_row_bins(bins, bins_n, other, nb):
+    """``bins`` grown by the bins ``other`` (boxes by maxima, counts added), then their counts
+    copied to ``bins_n``: the bins of both sets of references."""
     stride = bins.shape[1]
     for a in range(3):
         for j in range(nb):
-            for k in range(ROW - 1):
-                bins[a, j, k] = -INF32
-            bins[a, j, ROW - 1] = F0
-    cmin4 = load4f(cb, 0)
-    scale4 = load4f(scales, 0)
-    top4 = splat4f(np.float32(nb - 1))
-    use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
-    one7 = vset(splat8f(F0), ROW - 1, np.float32(1.0))
-    for i in range(b, e):
-        j = bin_index4(centroid4(rows, i), cmin4, scale4, top4)
-        row = load8f(rows, ROW * i)
-        if use0:
-            _grow_counted(bins, vget(j, 0) * ROW, row, one7)
-        if use1:
-            _grow_counted(bins, (stride + vget(j, 1)) * ROW, row, one7)
-        if use2:
-            _grow_counted(bins, (2 * stride + vget(j, 2)) * ROW, row, one7)
-    for a in range(3):
-        for j in range(nb):
-            bins_n[a, j] = np.int64(bins[a, j, ROW - 1])
+            off = (a * stride + j) * ROW
+            old = load8f(bins, off)
+            new = load8f(other, off)
+            store8f(bins, off, vselect(0x7F, vmax(old, new), as_floats(vadd(as_ints(old), as_ints(new)))))
+    read_bin_counts(bins, bins_n, nb)
 
 
 @inline
@@ -271,11 +257,13 @@ def accumulate_xyz_bins(lower, upper, b, e, cb, scales, nb, bins, bins_n):
     scale4 = load4f(scales, 0)  # scales has 4 entries, the last 0
     top4 = splat4f(np.float32(nb - 1))
     use0, use1, use2 = scales[0] != F0, scales[1] != F0, scales[2] != F0
+    one7 = vset(splat8i(0), ROW - 1, 1)
     for i in range(b, e):
         lo = coords4(lower, i)
         hi = coords4(upper, i)
         j = bin_index4(vadd(lo, hi), cmin4, scale4, top4)
-        add_to_bins(bins, bins_n, ref_row(lo, hi), j, use0, use1, use2)
+        add_to_bins(bins, ref_row(lo, hi), j, use0, use1, use2, one7)
+    read_bin_counts(bins, bins_n, nb)
 
 
 @inline

@@ -308,6 +308,27 @@ def vconcat(typingctx, lo, hi):
     return out(lo, hi), codegen
 
 
+def _make_bitcast(kind: str):
+    @intrinsic
+    def bitcast(typingctx, v):
+        if not (isinstance(v, Vec) and v.kind != kind):
+            return None
+        out = Vec(kind, v.lanes)
+
+        def codegen(context, builder, sig, args):
+            return builder.bitcast(args[0], _llvm_vec(out))
+
+        return out(v), codegen
+
+    return bitcast
+
+
+as_ints = _make_bitcast("i")
+as_ints.__doc__ = """The int32 vector of the same bits as the float32 vector ``v`` (a ``bitcast``: no instruction)."""
+as_floats = _make_bitcast("f")
+as_floats.__doc__ = """The float32 vector of the same bits as the int32 vector ``v`` (a ``bitcast``: no instruction)."""
+
+
 @intrinsic
 def vabs(typingctx, a):
     """``|a|`` lane by lane (``llvm.fabs``; float vectors)."""
