@@ -10,7 +10,17 @@ from reference import brute_force_closest
 
 import bonsai_bvh
 from bonsai_bvh.builders.bonsai import auto_mini_tree_size, midpoint_groups
+from bonsai_bvh.kernels import bins
 from bonsai_bvh.kernels.aabb import face_references
+
+
+def grouped(lo, hi, face, t):
+    """``midpoint_groups`` over the rows of ``lo, hi, face``, unpacked back into them."""
+    rows = np.empty((len(face), 8), np.float32)
+    bins.pack_rows(lo, hi, face, rows)
+    groups = midpoint_groups(rows, t)
+    bins.unpack_rows(rows, lo, hi, face)
+    return groups
 
 
 @pytest.mark.parametrize("t", [2, 16, 100, 1024])
@@ -18,7 +28,7 @@ def test_groups_respect_t_and_keep_every_reference(t):
     v, f = triangle_soup(5000, seed=1, spread=20)
     lo, hi, face = face_references(v, f)
     lo0, hi0 = lo.copy(), hi.copy()
-    groups = midpoint_groups(lo, hi, face, t)
+    groups = grouped(lo, hi, face, t)
     sizes = groups[:, 1] - groups[:, 0]
     assert groups[0, 0] == 0 and groups[-1, 1] == len(face) and (groups[1:, 0] == groups[:-1, 1]).all()
     assert (sizes >= 1).all() and (sizes <= t).all()
@@ -56,11 +66,42 @@ def test_plane_partition_against_numpy(axis):
         np.testing.assert_array_equal(cb[side, 3:], cs.max(axis=0))
 
 
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_row_plane_partition_equals_the_scalar_one(axis):
+    """``bins.partition_row_plane`` (Bonsai's partition over 32-byte rows) against the scalar
+    ``rows.partition_plane`` checked above: the same split position, the same rows in the same
+    order, the same centroid bounds, on ties at the plane too (the plane is a centroid)."""
+    from bonsai_bvh.kernels.rows import partition_plane
+
+    v, f = triangle_soup(3000, seed=11 + axis, spread=20)
+    lo, hi, face = face_references(v, f)
+    lo[::7] = lo[3]  # repeated boxes: centroids equal to the plane
+    hi[::7] = hi[3]
+    rows = np.empty((len(face), 8), np.float32)
+    bins.pack_rows(lo, hi, face, rows)
+    rows0 = rows.copy()
+    b, e = 100, 2900
+    plane2 = np.float32(lo[3, axis] + hi[3, axis])
+    cb_ref = np.empty((2, 6), np.float32)
+    m_ref = partition_plane(lo, hi, face, b, e, axis, plane2, cb_ref[0], cb_ref[1])
+    cb = np.full((2, 6), np.float32(7))
+    m = bins.partition_row_plane(rows, b, e, axis, plane2, cb)
+    assert m == m_ref and b < m < e
+    np.testing.assert_array_equal(cb, cb_ref)
+    back = (np.empty_like(lo), np.empty_like(hi), np.empty_like(face))
+    bins.unpack_rows(rows, *back)
+    np.testing.assert_array_equal(back[2], face)  # row for row the scalar partition's order
+    np.testing.assert_array_equal(back[0], lo)
+    np.testing.assert_array_equal(back[1], hi)
+    np.testing.assert_array_equal(rows[:b], rows0[:b])
+    np.testing.assert_array_equal(rows[e:], rows0[e:])
+
+
 def test_unsplittable_group_stays_whole():
     v = np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (50, 1))  # 50 identical faces
     f = np.arange(150, dtype=np.int32).reshape(-1, 3)
     lo, hi, face = face_references(v, f)
-    groups = midpoint_groups(lo, hi, face, 4)
+    groups = grouped(lo, hi, face, 4)
     assert groups.tolist() == [[0, 50]]
     bvh = bonsai_bvh.build(v, f, method="bonsai", mini_tree_size=4)
     assert bvh.check() == [] and bvh.build_stats["groups_over_size"] == 1

@@ -8,10 +8,15 @@ A. **Partition by midpoints.** Recursively split a group of references at the mi
    ``T`` references. The plane lies strictly inside the centroid bounds, so both sides are
    non-empty unless all centroids coincide (such a group stays whole, whatever its size).
    Level by level, one ``prange`` over the groups of a level; each partition pass also yields
-   the children's centroid bounds.
+   the children's centroid bounds. The references are packed once, in parallel, into 32-byte
+   rows (``kernels/bins.py``: a row is one vector load, its centroid one subtract, an exchange
+   two loads and stores), which phases A and B reorder in place and which are unpacked into the
+   reference arrays at the end. Against the scalar partition over ``(n, 3)`` arrays
+   (``rows.partition_plane``, the same groups row for row): Breakfast Room 8.7 -> 4.5 + 0.6 ms
+   (partition + packing, one thread), Crytek Sponza 5.3 -> 3.0 + 0.4 ms (two threads).
 B. **Mini trees in parallel.** ``prange`` over the groups (largest first, handed out one at a
    time). Group ``[b, e)`` owns the pool region ``[2b, 2e - 1)``. By default
-   (``mini_trees="binned"``) each group is packed into 32-byte rows and built by binned SAH
+   (``mini_trees="binned"``) each group is built by binned SAH on its rows in place
    (``binned.binned_subtree``, the binned builder's vector kernels). With ``mini_trees="sweep"``
    each group is sorted once per axis (radix sort) and built by the paper's "improved sweep"
    (``sweep.sweep_subtree``: full sweep SAH, orders kept by stable partitions). Measured on the
@@ -49,9 +54,10 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import pack_range, rows_box, rows_centroid_bounds, unpack_range
+from ..kernels.bins import ROW, pack_rows, partition_row_plane, rows_box, rows_centroid_bounds, unpack_rows
 from ..kernels.jit import kernel, parallel_kernel
-from ..kernels.rows import REF_BYTES, centroid_bounds, midpoint_plane, partition_plane
+from ..kernels.rows import REF_BYTES, midpoint_plane
+from ..kernels.simd import load8f, store8f
 from ..kernels.sort import argsort_float32
 from ..kernels.tasks import new_counter, next_task, workers
 from ..layouts.binary import compact, new_pool
@@ -80,23 +86,24 @@ def auto_mini_tree_size(n: int, refs_per_group: int = 256) -> int:
 
 # ---------------------------------------------------------------- phase A: midpoint partition
 @kernel
-def split_group(lower, upper, face, b, e, cb, t_max, left_cb, right_cb):
+def split_group(rows, b, e, cb, t_max, child_cb):
     """Split group ``[b, e)`` (centroid bounds ``cb``) at the middle of its widest centroid axis;
     returns the split position, or -1 when the group is final (at most ``t_max`` references, or
-    centroids that the midpoint cannot separate)."""
+    centroids that the midpoint cannot separate). ``child_cb`` (``(2, 6)``) receives the halves'
+    centroid bounds."""
     if e - b <= t_max:
         return -1
     axis, plane2 = midpoint_plane(cb)
     if axis < 0:
         return -1
-    m = partition_plane(lower, upper, face, b, e, axis, plane2, left_cb, right_cb)
+    m = partition_row_plane(rows, b, e, axis, plane2, child_cb)
     if m == b or m == e:  # the plane fell on the lower bound (adjacent floats): cannot split
         return -1
     return m
 
 
 @parallel_kernel
-def partition_level(lower, upper, face, items, items_cb, t_max, children, children_cb):
+def partition_level(rows, items, items_cb, t_max, children, children_cb):
     """Split every group of a level in parallel; ``children[2i], children[2i+1]`` get the halves
     of group ``i`` as ``(b, e)`` rows, or ``(-1, -1)`` twice when group ``i`` is final."""
     n_t = items.shape[0]
@@ -107,7 +114,7 @@ def partition_level(lower, upper, face, items, items_cb, t_max, children, childr
             if t < 0:
                 break
             b, e = items[t, 0], items[t, 1]
-            m = split_group(lower, upper, face, b, e, items_cb[t], t_max, children_cb[2 * t], children_cb[2 * t + 1])
+            m = split_group(rows, b, e, items_cb[t], t_max, children_cb[2 * t: 2 * t + 2])
             if m < 0:
                 children[2 * t, 0] = -1
                 children[2 * t + 1, 0] = -1
@@ -118,19 +125,19 @@ def partition_level(lower, upper, face, items, items_cb, t_max, children, childr
                 children[2 * t + 1, 1] = e
 
 
-def midpoint_groups(lower, upper, face, t_max: int) -> np.ndarray:
-    """Phase A: reorder the rows in place into groups; returns the groups as ``(G, 2)`` int64 rows
-    ``(b, e)``, in order."""
-    n = lower.shape[0]
+def midpoint_groups(rows, t_max: int) -> np.ndarray:
+    """Phase A: reorder the 32-byte reference rows (``(n, 8)`` float32, ``kernels/bins.py``) in
+    place into groups; returns the groups as ``(G, 2)`` int64 rows ``(b, e)``, in order."""
+    n = rows.shape[0]
     cb = np.empty(6, np.float32)
-    centroid_bounds(lower, upper, 0, n, cb)
+    rows_centroid_bounds(rows, 0, n, cb)
     level = np.array([[0, n]], np.int64)
     level_cb = cb[None].copy()
     final = []
     while level.shape[0]:
         children = np.empty((2 * level.shape[0], 2), np.int64)
         children_cb = np.empty((2 * level.shape[0], 6), np.float32)
-        partition_level(lower, upper, face, level, level_cb, t_max, children, children_cb)
+        partition_level(rows, level, level_cb, t_max, children, children_cb)
         done = children[0::2, 0] < 0
         final.append(level[done])
         keep = np.repeat(~done, 2)
@@ -141,21 +148,17 @@ def midpoint_groups(lower, upper, face, t_max: int) -> np.ndarray:
 
 # ---------------------------------------------------------------- phase B: mini trees
 @kernel
-def build_group(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf, max_leaf):
-    """Sort and build the mini tree of group ``[b, e)``, its root at pool slot ``2b``, with scratch
-    of the group's own size (packed boxes, three sorted orders, the sweep's areas, flags and
-    partition buffer: 73 bytes per reference, only for the groups being built at the moment,
-    instead of arrays over the whole scene); then put the group's rows in leaf order, so that
+def build_group(rows, b, e, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf, max_leaf):
+    """Sort and build the mini tree of group ``[b, e)`` (rows of the scene's 32-byte row array),
+    its root at pool slot ``2b``, with scratch of the group's own size (a copy of its rows, three
+    sorted orders, the sweep's areas, flags and partition buffer: 73 bytes per reference, only for
+    the groups being built at the moment); then put the group's rows in leaf order, so that
     leaves index rows. The same tree as over scene-wide arrays: the sweep sees the same rows in
     the same order, and only the leaves' first rows are shifted by ``b``."""
     n = e - b
     box = np.empty((n, 8), np.float32)
     for i in range(n):
-        for a in range(3):
-            box[i, a] = -lower[b + i, a]
-            box[i, 4 + a] = upper[b + i, a]
-        box[i, 3] = 0
-        box[i, 7] = 0
+        store8f(box, ROW * i, load8f(rows, ROW * (b + i)))
     orders = np.empty((3, n), np.int32)
     keys = np.empty(n, np.float32)
     sk = np.empty(2 * n, np.uint32)
@@ -171,65 +174,39 @@ def build_group(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, ct
     for s in range(2 * b, 2 * e - 1):  # leaves index rows of the group: local -> global
         if p_count[s] > 0:
             p_first[s] += b
-    reorder_rows(lower, upper, face, orders[0], b, e)
+    order = orders[0]
+    for k in range(n):  # the group's rows in leaf order, from the copy
+        store8f(rows, ROW * (b + k), load8f(box, ROW * order[k]))
+
+
+MINI_TREE_SCRATCH_BYTES = 32 + 12 + 4 + 4 + 4 + 8 + 4 + 1 + 4
+"""Bytes per reference of ``build_group``'s scratch: the copy of its rows, orders, sort keys and
+buffers, the sweep's areas, flags and partition buffer."""
+
+BINNED_MINI_TREE_SCRATCH_BYTES = 0
+"""Bytes per reference of ``build_group_binned``'s scratch: none (it builds on the scene's rows in
+place; its bins and stack do not grow with the group)."""
 
 
 @kernel
-def reorder_rows(lower, upper, face, order, b, e):
-    """Rows ``[b, e)`` rearranged so that row ``b + k`` holds the group's reference ``order[k]``."""
-    n = e - b
-    lo = np.empty((n, 3), np.float32)
-    hi = np.empty((n, 3), np.float32)
-    fc = np.empty(n, np.int32)
-    for k in range(n):
-        i = b + order[k]
-        for c in range(3):
-            lo[k, c] = lower[i, c]
-            hi[k, c] = upper[i, c]
-        fc[k] = face[i]
-    for k in range(n):
-        for c in range(3):
-            lower[b + k, c] = lo[k, c]
-            upper[b + k, c] = hi[k, c]
-        face[b + k] = fc[k]
-
-
-MINI_TREE_SCRATCH_BYTES = 32 + 12 + 4 + 4 + 4 + 8 + 4 + 1 + 4 + 28
-"""Bytes per reference of ``build_group``'s scratch: packed boxes, orders, sort keys and buffers,
-the sweep's areas, flags and partition buffer, and ``reorder_rows``' copy."""
-
-BINNED_MINI_TREE_SCRATCH_BYTES = 32
-"""Bytes per reference of ``build_group_binned``'s scratch: the group's 32-byte rows (its bins and
-stack do not grow with the group)."""
-
-
-@kernel
-def build_group_binned(lower, upper, face, b, e, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf,
-                       max_leaf):
-    """The mini tree of group ``[b, e)`` by binned SAH over its 32-byte rows (``binned.py``'s
-    vector kernels), root at pool slot ``2b``; the group's rows end in leaf order."""
-    n = e - b
-    rows = np.empty((n, 8), np.float32)
-    pack_range(lower, upper, face, b, e, rows)
+def build_group_binned(rows, b, e, p_lower, p_upper, p_first, p_count, n_bins, ct, ci, min_leaf, max_leaf):
+    """The mini tree of group ``[b, e)`` by binned SAH over its 32-byte rows, in place
+    (``binned.py``'s vector kernels), root at pool slot ``2b``; the group's rows end in leaf
+    order."""
     cb = np.empty(6, np.float32)
-    rows_centroid_bounds(rows, 0, n, cb)
+    rows_centroid_bounds(rows, b, e, cb)
     box = np.empty(8, np.float32)
-    rows_box(rows, 0, n, box)
+    rows_box(rows, b, e, box)
     for k in range(3):
         p_lower[2 * b, k] = -box[k]
         p_upper[2 * b, k] = box[4 + k]
     # int64 arguments, as binned_tasks passes: a literal would compile a second copy
-    binned_subtree(rows, 2 * b, np.int64(0), n, np.int64(topdown.START), cb, p_lower, p_upper, p_first, p_count,
+    binned_subtree(rows, 2 * b, b, e, np.int64(topdown.START), cb, p_lower, p_upper, p_first, p_count,
                    n_bins, ct, ci, min_leaf, max_leaf)
-    for s in range(2 * b, 2 * e - 1):  # leaves index rows of the group: local -> global
-        if p_count[s] > 0:
-            p_first[s] += b
-    unpack_range(rows, lower, upper, face, b, e)
 
 
 @parallel_kernel
-def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_count, binned, n_bins, ct, ci,
-                     min_leaf, max_leaf):
+def build_mini_trees(rows, groups, p_lower, p_upper, p_first, p_count, binned, n_bins, ct, ci, min_leaf, max_leaf):
     """``build_group_binned`` (binned SAH) or ``build_group`` (sweep SAH) for every group ``(b, e)`` in parallel,
     each worker taking the next group in the given order (``kernels/tasks.py``)."""
     n = groups.shape[0]
@@ -240,11 +217,11 @@ def build_mini_trees(lower, upper, face, groups, p_lower, p_upper, p_first, p_co
             if g < 0:
                 break
             if binned:
-                build_group_binned(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first,
-                                   p_count, n_bins, ct, ci, min_leaf, max_leaf)
+                build_group_binned(rows, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count, n_bins,
+                                   ct, ci, min_leaf, max_leaf)
             else:
-                build_group(lower, upper, face, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count,
-                            ct, ci, min_leaf, max_leaf)
+                build_group(rows, groups[g, 0], groups[g, 1], p_lower, p_upper, p_first, p_count, ct, ci,
+                            min_leaf, max_leaf)
 
 
 # ---------------------------------------------------------------- phase C: pruning
@@ -362,6 +339,15 @@ def top_tree(pool, promoted: np.ndarray, opts):
     return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced, searched
 
 
+def _packed(refs: References, workspace) -> np.ndarray:
+    """The 32-byte rows (``(n, 8)`` float32, ``kernels/bins.py``) of ``refs``, packed in parallel
+    into an array of ``workspace`` (reused by its next build) or a new one."""
+    n = refs.face.shape[0]
+    rows = np.empty((n, 8), np.float32) if workspace is None else workspace.take("bonsai.rows", (n, 8))
+    pack_rows(refs.lower, refs.upper, refs.face, rows)
+    return rows
+
+
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
                  held_bytes=None, workspace=None) -> BuildResult:
     """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) and
@@ -372,14 +358,20 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     per thread) and ``allocated_bytes`` (every allocation added up)."""
     cap = refs.face.shape[0]
     lower, upper, face = refs
+    rows = None
     if groups is None:
         t = auto_mini_tree_size(cap) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
         with timer.phase("partition"):
-            groups = midpoint_groups(lower, upper, face, t)
+            rows = _packed(refs, workspace)
+            groups = midpoint_groups(rows, t)
     with timer.phase("mini trees"):
+        if rows is None:  # BonsaiS: rows of its partition's references
+            rows = _packed(refs, workspace)
         pool = new_pool(2 * cap - 1, workspace)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
-        build_mini_trees(lower, upper, face, by_size, *pool, opts.mini_trees == "binned", 32, *opts.cost_args())
+        build_mini_trees(rows, by_size, *pool, opts.mini_trees == "binned", 32, *opts.cost_args())
+    with timer.phase("unpack"):
+        unpack_rows(rows, lower, upper, face)
     with timer.phase("pruning"):
         roots = np.ascontiguousarray(2 * groups[:, 0])
         thr, rounds = choose_pruning(pool, roots, float(opts.pruning_threshold), bool(opts.pruning_repeat))
@@ -400,8 +392,9 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     per_ref = BINNED_MINI_TREE_SCRATCH_BYTES if opts.mini_trees == "binned" else MINI_TREE_SCRATCH_BYTES
     scratch = int(np.sort(sizes)[::-1][:threads].sum()) * per_ref
     pool_bytes = sum(a.nbytes for a in pool) + deleted.nbytes
-    peak = max(int(extra_stats.get("partition_peak_bytes", 0)), held_bytes + pool_bytes + scratch)
-    allocated = int(extra_stats.get("partition_allocated_bytes", 0)) + pool_bytes + int(sizes.sum()) * per_ref
+    peak = max(int(extra_stats.get("partition_peak_bytes", 0)), held_bytes + rows.nbytes + pool_bytes + scratch)
+    allocated = (int(extra_stats.get("partition_allocated_bytes", 0)) + rows.nbytes + pool_bytes
+                 + int(sizes.sum()) * per_ref)
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),

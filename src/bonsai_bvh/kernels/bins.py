@@ -354,3 +354,55 @@ def partition_row_bins(rows, b, e, axis, split_bin, cmin, scale, nb, child_cb):
         child_cb[1, a] = vget(r_lo, a)
         child_cb[1, 3 + a] = vget(r_hi, a)
     return i
+
+
+@kernel
+def partition_row_plane(rows, b, e, axis, plane2, child_cb):
+    """Hoare partition of rows ``[b, e)`` by doubled centroid: ``upper + lower < plane2`` on
+    ``axis`` first (Bonsai's midpoint plane); returns the split position. ``child_cb[0]`` and
+    ``child_cb[1]`` (6 floats each) receive the centroid bounds of the two sides. The rows and
+    bounds of the scalar ``rows.partition_plane`` over ``(n, 3)`` arrays, row for row (its
+    reference in ``tests/test_bonsai.py``): a row is one 32-byte load, its centroid one vector
+    subtract, a side's bounds two vector minima and maxima, an exchange two loads and stores."""
+    l_lo = splat4f(INF32)
+    l_hi = splat4f(-INF32)
+    r_lo = splat4f(INF32)
+    r_hi = splat4f(-INF32)
+    i = b
+    j = e - 1
+    while True:
+        while i <= j:  # rows already on the left
+            c = centroid4(rows, i)
+            if not vget(c, axis) < plane2:
+                break
+            l_lo = vmin(c, l_lo)
+            l_hi = vmax(c, l_hi)
+            i += 1
+        while i <= j:  # rows already on the right
+            c = centroid4(rows, j)
+            if vget(c, axis) < plane2:
+                break
+            r_lo = vmin(c, r_lo)
+            r_hi = vmax(c, r_hi)
+            j -= 1
+        if i >= j:
+            break
+        # row i belongs right and row j left: exchange them, then grow each side by its new row
+        ri = load8f(rows, ROW * i)
+        rj = load8f(rows, ROW * j)
+        store8f(rows, ROW * i, rj)
+        store8f(rows, ROW * j, ri)
+        c = centroid4(rows, i)
+        l_lo = vmin(c, l_lo)
+        l_hi = vmax(c, l_hi)
+        c = centroid4(rows, j)
+        r_lo = vmin(c, r_lo)
+        r_hi = vmax(c, r_hi)
+        i += 1
+        j -= 1
+    for a in range(3):
+        child_cb[0, a] = vget(l_lo, a)
+        child_cb[0, 3 + a] = vget(l_hi, a)
+        child_cb[1, a] = vget(r_lo, a)
+        child_cb[1, 3 + a] = vget(r_hi, a)
+    return i
