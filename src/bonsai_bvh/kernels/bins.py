@@ -314,56 +314,24 @@ def sweep_row_bins(n, nb, scales, bins, bins_n, rarea, child):
 
 
 @inline
-def partition_row_bins(rows, b, e, axis, split_bin, cmin, scale, nb, child_cb):
-    """Hoare partition of rows ``[b, e)``: bin < ``split_bin`` first; returns the split position.
-    The doubled-centroid bounds of both sides go to ``child_cb[0], child_cb[1]`` (6 floats each)."""
-    l_lo = splat4f(INF32)
-    l_hi = splat4f(-INF32)
-    r_lo = splat4f(INF32)
-    r_hi = splat4f(-INF32)
-    i = b
-    j = e - 1
-    while True:
-        while i <= j and bin_index(rows[i, 4 + axis] - rows[i, axis], cmin, scale, nb) < split_bin:
-            c = centroid4(rows, i)
-            l_lo = vmin(c, l_lo)
-            l_hi = vmax(c, l_hi)
-            i += 1
-        while i <= j and bin_index(rows[j, 4 + axis] - rows[j, axis], cmin, scale, nb) >= split_bin:
-            c = centroid4(rows, j)
-            r_lo = vmin(c, r_lo)
-            r_hi = vmax(c, r_hi)
-            j -= 1
-        if i >= j:
-            break
-        ri = load8f(rows, ROW * i)
-        rj = load8f(rows, ROW * j)
-        store8f(rows, ROW * i, rj)
-        store8f(rows, ROW * j, ri)
-        c = centroid4(rows, i)
-        l_lo = vmin(c, l_lo)
-        l_hi = vmax(c, l_hi)
-        c = centroid4(rows, j)
-        r_lo = vmin(c, r_lo)
-        r_hi = vmax(c, r_hi)
-        i += 1
-        j -= 1
-    for a in range(3):
-        child_cb[0, a] = vget(l_lo, a)
-        child_cb[0, 3 + a] = vget(l_hi, a)
-        child_cb[1, a] = vget(r_lo, a)
-        child_cb[1, 3 + a] = vget(r_hi, a)
-    return i
+def _row_side(rows, i, axis, by_bins, cmin, scale, nb, split):
+    """``(left, c)``: whether row ``i`` belongs on the left, and its doubled centroid ``c`` (a
+    vector, :func:`centroid4`). With ``by_bins`` its bin on ``axis`` is below the bin ``split``,
+    classified from a scalar subtract (as fast as from the vector here, x0.96-1.10); else its
+    centroid there is below the plane ``split``, read from the vector (a scalar subtract first
+    took x1.02-1.19 the time of Bonsai's partition)."""
+    c = centroid4(rows, i)
+    if by_bins:
+        return bin_index(rows[i, 4 + axis] - rows[i, axis], cmin, scale, nb) < split, c
+    return vget(c, axis) < split, c
 
 
-@kernel
-def partition_row_plane(rows, b, e, axis, plane2, child_cb):
-    """Hoare partition of rows ``[b, e)`` by doubled centroid: ``upper + lower < plane2`` on
-    ``axis`` first (Bonsai's midpoint plane); returns the split position. ``child_cb[0]`` and
-    ``child_cb[1]`` (6 floats each) receive the centroid bounds of the two sides. The rows and
-    bounds of the scalar ``rows.partition_plane`` over ``(n, 3)`` arrays, row for row (its
-    reference in ``tests/test_bonsai.py``): a row is one 32-byte load, its centroid one vector
-    subtract, a side's bounds two vector minima and maxima, an exchange two loads and stores."""
+@inline
+def _partition_rows(rows, b, e, axis, by_bins, cmin, scale, nb, split, child_cb):
+    """Hoare partition of rows ``[b, e)``, the rows on the left (:func:`_row_side`) first; returns
+    the split position, and ``child_cb[0], child_cb[1]`` (6 floats each) receive the
+    doubled-centroid bounds of the two sides. A row's centroid is one vector subtract, its side's
+    bounds grow by one vector min and max, an exchange is two 32-byte loads and stores."""
     l_lo = splat4f(INF32)
     l_hi = splat4f(-INF32)
     r_lo = splat4f(INF32)
@@ -372,15 +340,15 @@ def partition_row_plane(rows, b, e, axis, plane2, child_cb):
     j = e - 1
     while True:
         while i <= j:  # rows already on the left
-            c = centroid4(rows, i)
-            if not vget(c, axis) < plane2:
+            left, c = _row_side(rows, i, axis, by_bins, cmin, scale, nb, split)
+            if not left:
                 break
             l_lo = vmin(c, l_lo)
             l_hi = vmax(c, l_hi)
             i += 1
         while i <= j:  # rows already on the right
-            c = centroid4(rows, j)
-            if vget(c, axis) < plane2:
+            left, c = _row_side(rows, j, axis, by_bins, cmin, scale, nb, split)
+            if left:
                 break
             r_lo = vmin(c, r_lo)
             r_hi = vmax(c, r_hi)
@@ -406,3 +374,21 @@ def partition_row_plane(rows, b, e, axis, plane2, child_cb):
         child_cb[1, a] = vget(r_lo, a)
         child_cb[1, 3 + a] = vget(r_hi, a)
     return i
+
+
+@inline
+def partition_row_bins(rows, b, e, axis, split_bin, cmin, scale, nb, child_cb):
+    """Hoare partition of rows ``[b, e)``: bin < ``split_bin`` first; returns the split position.
+    The doubled-centroid bounds of both sides go to ``child_cb[0], child_cb[1]`` (6 floats each)."""
+    return _partition_rows(rows, b, e, axis, True, cmin, scale, nb, split_bin, child_cb)
+
+
+@kernel
+def partition_row_plane(rows, b, e, axis, plane2, child_cb):
+    """Hoare partition of rows ``[b, e)`` by doubled centroid: ``upper + lower < plane2`` on
+    ``axis`` first (Bonsai's midpoint plane); returns the split position. ``child_cb[0]`` and
+    ``child_cb[1]`` (6 floats each) receive the centroid bounds of the two sides. The rows and
+    bounds of the scalar ``rows.partition_plane`` over ``(n, 3)`` arrays, row for row (its
+    reference in ``tests/test_bonsai.py``), with the vector moves and bounds of
+    :func:`partition_row_bins` (:func:`_partition_rows`)."""
+    return _partition_rows(rows, b, e, axis, False, F0, F0, 1, plane2, child_cb)
