@@ -58,10 +58,8 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
     np.testing.assert_array_equal(xs[0][:, :nb, 4:7][fx], sx[0][:, :nb, 3:6][fx])
     bins.clear_row_bins(vs[0], vs[1], nb)
     bins.accumulate_row_bins(rows, b, e, cb, vs[5], nb, vs[0], vs[1])
-    # the counts live in lane 7 of the bins' rows, as int32 bits (an axis not binned: counts 0)
-    np.testing.assert_array_equal(vs[0][:, :nb, 7].view(np.int32), vs[1][:, :nb])
     # bins holding earlier rows grow by later ones (bin_root's chunks): in two parts, or two sets
-    # of bins merged, the same boxes and counts
+    # of bins merged, the same boxes and counts, in lane 7 (int32 bits) and in the count arrays
     for m in (b, b + 1, (b + e) // 2, e):
         ps, qs = binned.new_row_scratch(32), binned.new_row_scratch(32)
         ps[0].fill(np.float32(7.0))
@@ -73,8 +71,9 @@ def test_binning_sweep_and_partition_equal_the_scalar_kernels(kind, nb):
         bins.accumulate_row_bins(rows, m, e, cb, qs[5], nb, qs[0], qs[1])
         merged = binned.new_row_scratch(32)
         bins.clear_row_bins(merged[0], merged[1], nb)
-        bins.merge_row_bins(merged[0], merged[1], ps[0], nb)
-        bins.merge_row_bins(merged[0], merged[1], qs[0], nb)
+        bins.merge_row_bins(merged[0], ps[0], nb)
+        bins.merge_row_bins(merged[0], qs[0], nb)
+        bins.read_bin_counts(merged[0], merged[1], nb)
         bins.accumulate_row_bins(rows, m, e, cb, ps[5], nb, ps[0], ps[1])
         for got in (ps, merged):
             np.testing.assert_array_equal(got[1][:, :nb], vs[1][:, :nb])

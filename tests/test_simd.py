@@ -12,7 +12,7 @@ from numba import njit
 
 from bonsai_bvh.builders.sbvh import _lower_bins
 from bonsai_bvh.kernels import simd as S
-from bonsai_bvh.kernels.bins import grow_row
+from bonsai_bvh.kernels.bins import count_into_bin
 
 SPECIAL = np.array([0.0, -0.0, 1.5, -2.25, np.inf, -np.inf, np.nan, 3e38, -1e-40, 7.0], np.float32)
 
@@ -344,13 +344,14 @@ def test_prefetch_changes_nothing_and_compiles_to_a_prefetch():
 
 @njit(cache=False)
 def _grow_bins(rows, idx, bins, masks):
-    """Bins grown by the builders' own helpers: ``kernels.bins.grow_row`` (one vector maximum, as
-    the binned bins and the SBVH's single-bin rows) and ``sbvh._lower_bins`` (lane-wise through
+    """Bins grown by the builders' own helpers: ``kernels.bins.count_into_bin`` (one vector maximum
+    and a count in lane 7, as every binning kernel) and ``sbvh._lower_bins`` (lane-wise through
     ``vselect``, as the vector chop)."""
+    one7 = S.vset(S.splat8i(0), 7, 1)
     for i in range(idx.shape[0]):
         off = 8 * idx[i]
         row = S.load8f(rows, 8 * i)
-        grow_row(bins[0], off, row)
+        count_into_bin(bins[0], off, row, one7)
         _lower_bins(bins[1], off, masks[i], row)
 
 
@@ -369,6 +370,7 @@ def test_bin_updates_are_plain_stores():
     masks = rng.integers(0, 256, n)
     bins = np.zeros((2, nb, 8), np.float32)
     bins[0], bins[1] = -np.inf, np.inf
+    bins[0, :, 7] = 0.0  # an empty bin: count 0
     _grow_bins(rows, idx, bins, masks)
     want = np.zeros_like(bins)
     want[0], want[1] = -np.inf, np.inf
@@ -376,7 +378,9 @@ def test_bin_updates_are_plain_stores():
     for i in range(n):
         want[0, idx[i]] = np.maximum(want[0, idx[i]], rows[i])
         want[1, idx[i]] = np.where(lanes[i], np.minimum(want[1, idx[i]], rows[i]), want[1, idx[i]])
-    np.testing.assert_array_equal(bins, want)
+    np.testing.assert_array_equal(bins[0, :, :7], want[0, :, :7])
+    np.testing.assert_array_equal(bins[0, :, 7].view(np.int32), np.bincount(idx, minlength=nb))
+    np.testing.assert_array_equal(bins[1], want[1])
     if platform.machine() in ("x86_64", "AMD64"):
         asm = _grow_bins.inspect_asm(_grow_bins.signatures[0])
         assert not _MASKED_STORE.search(asm), _MASKED_STORE.search(asm).group(0)

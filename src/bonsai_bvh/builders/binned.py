@@ -48,7 +48,7 @@ from ..registry import register_builder
 from . import topdown
 from .common import BuildResult, PhaseTimer, References
 from ..kernels.bins import (accumulate_row_bins, bin_index, clear_row_bins, merge_row_bins, pack_rows, partition_row_bins,
-                            rows_box, rows_centroid_bounds, sweep_row_bins, unpack_rows)
+                            read_bin_counts, rows_box, rows_centroid_bounds, sweep_row_bins, unpack_rows)
 from ..kernels.rows import add_centroid, grow_box, swap_rows
 from .topdown import child_pair, new_stack, push, push_children
 
@@ -366,8 +366,19 @@ def bin_root(rows, n_bins, n_chunks):
         accumulate_row_bins(rows, min(n, k * step), min(n, (k + 1) * step), cb, scales, nb, p_bins[k], p_n[k])
     clear_row_bins(bins, bins_n, nb)
     for k in range(n_chunks):
-        merge_row_bins(bins, bins_n, p_bins[k], nb)
+        merge_row_bins(bins, p_bins[k], nb)
+    read_bin_counts(bins, bins_n, nb)
     return scratch, cb
+
+
+def packed_rows(refs: References, workspace=None) -> np.ndarray:
+    """The 32-byte rows (``(n, 8)`` float32, ``kernels/bins.py``) of ``refs``, packed in parallel
+    into an array of ``workspace`` (reused by its next build) or a new one: what ``binned``,
+    ``binned_pre`` and Bonsai's partition and mini trees build on."""
+    n = refs.face.shape[0]
+    rows = np.empty((n, 8), np.float32) if workspace is None else workspace.take("rows", (n, 8))
+    pack_rows(refs.lower, refs.upper, refs.face, rows)
+    return rows
 
 
 def binned_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> BuildResult:
@@ -378,8 +389,7 @@ def binned_build(refs: References, opts, timer: PhaseTimer, workspace=None) -> B
     args = (int(opts.n_bins), *opts.cost_args())
     lower, upper, face = refs  # reordered in place (the build owns them)
     with timer.phase("top levels"):
-        rows = np.empty((n, 8), np.float32) if workspace is None else workspace.take("binned.rows", (n, 8))
-        pack_rows(lower, upper, face, rows)
+        rows = packed_rows(refs, workspace)
         pool = topdown.root_pool(lower, upper, workspace)
         threshold = topdown.task_threshold(n)
         scratch, cb = bin_root(rows, args[0], 64)

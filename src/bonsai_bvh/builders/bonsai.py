@@ -54,7 +54,7 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import ROW, pack_rows, partition_row_plane, rows_box, rows_centroid_bounds, unpack_rows
+from ..kernels.bins import ROW, partition_row_plane, rows_box, rows_centroid_bounds, unpack_rows
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.rows import REF_BYTES, midpoint_plane
 from ..kernels.simd import load8f, store8f
@@ -64,7 +64,7 @@ from ..layouts.binary import compact, new_pool
 from ..options import BonsaiOptions
 from ..registry import register_builder
 from . import topdown
-from .binned import binned_subtree
+from .binned import binned_subtree, packed_rows
 from .common import BuildResult, PhaseTimer, References
 from .sweep import pack_boxes, sort_axes, sweep_subtree, write_box
 
@@ -339,15 +339,6 @@ def top_tree(pool, promoted: np.ndarray, opts):
     return (NodePool(head_nodes.lower, head_nodes.upper, h_first, h_count), link), replaced, searched
 
 
-def _packed(refs: References, workspace) -> np.ndarray:
-    """The 32-byte rows (``(n, 8)`` float32, ``kernels/bins.py``) of ``refs``, packed in parallel
-    into an array of ``workspace`` (reused by its next build) or a new one."""
-    n = refs.face.shape[0]
-    rows = np.empty((n, 8), np.float32) if workspace is None else workspace.take("bonsai.rows", (n, 8))
-    pack_rows(refs.lower, refs.upper, refs.face, rows)
-    return rows
-
-
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
                  held_bytes=None, workspace=None) -> BuildResult:
     """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) and
@@ -362,11 +353,11 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     if groups is None:
         t = auto_mini_tree_size(cap) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
         with timer.phase("partition"):
-            rows = _packed(refs, workspace)
+            rows = packed_rows(refs, workspace)
             groups = midpoint_groups(rows, t)
     with timer.phase("mini trees"):
         if rows is None:  # BonsaiS: rows of its partition's references
-            rows = _packed(refs, workspace)
+            rows = packed_rows(refs, workspace)
         pool = new_pool(2 * cap - 1, workspace)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
         build_mini_trees(rows, by_size, *pool, opts.mini_trees == "binned", 32, *opts.cost_args())

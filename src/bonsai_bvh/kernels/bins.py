@@ -158,18 +158,13 @@ def bin_index(c, cmin, scale, nb):
 
 
 @inline
-def grow_row(arr, off, row):
-    """The row ``arr.flat[off : off + 8]`` grown by the box ``row``: one vector maximum."""
-    store8f(arr, off, vmax(load8f(arr, off), row))
-
-
-@inline
-def count_into_bin(bins, off, row, one7):
-    """Bin row ``bins.flat[off : off + 8]`` grown by the box ``row`` (lanes 0-6, one vector maximum)
-    and its count, lane 7 read as an int32, raised by one (``one7``: an int vector, 1 in lane 7 and
-    0 elsewhere): one vector add and blend, no count incremented in memory."""
+def count_into_bin(bins, off, box, add):
+    """Bin row ``bins.flat[off : off + 8]`` grown by the box row ``box`` (lanes 0-6, one vector
+    maximum) and its count, lane 7 read as an int32, raised by lane 7 of the int vector ``add``
+    (1 for one reference; another bin's count when bins are merged): one vector add and blend, no
+    count incremented in memory."""
     old = load8f(bins, off)
-    store8f(bins, off, vselect(0x7F, vmax(old, row), as_floats(vadd(as_ints(old), one7))))
+    store8f(bins, off, vselect(0x7F, vmax(old, box), as_floats(vadd(as_ints(old), add))))
 
 
 @inline
@@ -212,17 +207,15 @@ def accumulate_row_bins(rows, b, e, cb, scales, nb, bins, bins_n):
 
 
 @inline
-def merge_row_bins(bins, bins_n, other, nb):
-    """``bins`` grown by the bins ``other`` (boxes by maxima, counts added), then their counts
-    copied to ``bins_n``: the bins of both sets of references."""
+def merge_row_bins(bins, other, nb):
+    """``bins`` grown by the bins ``other`` (boxes by maxima, counts added in lane 7): the bins of
+    both sets of references. ``read_bin_counts`` copies the counts out once all are merged."""
     stride = bins.shape[1]
     for a in range(3):
         for j in range(nb):
             off = (a * stride + j) * ROW
-            old = load8f(bins, off)
             new = load8f(other, off)
-            store8f(bins, off, vselect(0x7F, vmax(old, new), as_floats(vadd(as_ints(old), as_ints(new)))))
-    read_bin_counts(bins, bins_n, nb)
+            count_into_bin(bins, off, new, as_ints(new))
 
 
 @inline
