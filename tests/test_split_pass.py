@@ -23,6 +23,18 @@ def _groups(part):
     return out
 
 
+def _pack(lo, hi, fc):
+    """The 32-byte rows of ``kernels/bins.py`` that the one-pass kernels work on."""
+    rows = np.zeros((len(fc), 8), np.float32)
+    rows[:, :3], rows[:, 4:7] = -lo, hi
+    rows.view(np.int32)[:, 3] = fc
+    return rows
+
+
+def _unpack(rows):
+    return -rows[:, :3], rows[:, 4:7].copy(), rows.view(np.int32)[:, 3].copy()
+
+
 def _both(v, f, t, growth=0.2, max_references=2.0, loose=0.0, **kw):
     """Both paths on the mesh's references; ``loose`` > 0 grows every reference box by that fraction
     of its extent on each side (a box larger than its triangle: a straddler may then have its
@@ -51,15 +63,28 @@ def _assert_same(a, b, n_faces, plane_groups=0):
     extra = b.stats["partition_allocated_bytes"] - a.stats["partition_allocated_bytes"]
     # the levels hold 1 + 2 (splits + keeps) groups in all (every group not final has two
     # children); those of the levels with candidate planes (``plane_groups``) have no side boxes.
-    # The one pass also holds each level's straddlers' clipped parts until its finish: 50 bytes a
-    # straddler and 8 per group (+ 1 per pass), and every reference a split adds was a straddler
+    # The one pass also holds each level's straddlers until its finish: 58 bytes a straddler (its
+    # row, its clipped parts, two flags) and 8 per group (+ 1 per level), and every reference a
+    # split adds was a straddler
     s = b.stats["straddlers_clipped"]
     assert s >= a.stats["references_after_partition"] - n_faces
-    assert b.stats["straddler_bytes"] >= 50 * s + 8 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]))
+    assert b.stats["straddler_bytes"] >= 58 * s + 8 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]))
     assert a.stats["straddlers_clipped"] == 0 and a.stats["straddler_bytes"] == 0
-    assert extra == 96 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]) - plane_groups) + b.stats[
-        "straddler_bytes"]
-    assert 0 <= b.stats["partition_peak_bytes"] - a.stats["partition_peak_bytes"] <= extra
+    # The decide-then-apply path holds (n, 3) arrays (29 bytes a row with its flag) and packs them
+    # into 32-byte rows at the end (32 bytes a row allocated, 28 freed); the one pass holds rows
+    # from the start (33 bytes a row)
+    seg_rows = a.stats["reference_capacity"] + a.stats["grown_rows"]
+    levels = 96 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]) - plane_groups)
+    # (with candidate planes first, the one pass packs at its first level: only the segments made
+    # after that, some of the grown rows, are rows from the start)
+    fewer = levels + b.stats["straddler_bytes"] - extra
+    if plane_groups:
+        assert fewer % 28 == 0 and 0 <= fewer <= 28 * a.stats["grown_rows"]
+    else:
+        assert fewer == 28 * seg_rows
+    assert b.stats["partition_peak_bytes"] >= n_faces * 28 + 33 * a.stats["reference_capacity"]
+    assert b.stats["partition_peak_bytes"] <= a.stats["partition_peak_bytes"] + levels + b.stats[
+        "straddler_bytes"] + 4 * seg_rows
 
 
 CASES = {
@@ -139,9 +164,10 @@ def test_pass_group_partitions_by_centroid_and_bounds_the_disjoint_rows():
     flags = np.zeros(-(-n // 8) * 8, np.uint8)
     flags[b + m:] = 1  # rows outside the group: never touched
     before = np.column_stack([fc[b:b + m], lo[b:b + m], hi[b:b + m]])
-    l2, h2, f2 = lo.copy(), hi.copy(), fc.copy()
+    rows = _pack(lo, hi, fc)
     side = np.empty((4, 6), np.float32)
-    got_axis, got_plane, mid, n_dl, n_dr, n_st = pass_group(l2, h2, f2, b, m, cb, 8, flags, side)
+    got_axis, got_plane, mid, n_dl, n_dr, n_st = pass_group(rows, b, m, cb, 8, flags, side)
+    l2, h2, f2 = _unpack(rows)
     assert (got_axis, got_plane) == (axis, plane2)
     after = np.column_stack([f2[b:b + m], l2[b:b + m], h2[b:b + m]])
     key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
@@ -162,9 +188,9 @@ def test_pass_group_partitions_by_centroid_and_bounds_the_disjoint_rows():
         cen = rl + rh
         np.testing.assert_array_equal(side[2 + k], np.concatenate([cen.min(0), cen.max(0)]))
     # a group of at most t_max references is left alone
-    l3, h3, f3 = lo.copy(), hi.copy(), fc.copy()
-    assert pass_group(l3, h3, f3, b, m, cb, m, flags, side)[0] == -1
-    np.testing.assert_array_equal(f3, fc)
+    rows = _pack(lo, hi, fc)
+    assert pass_group(rows, b, m, cb, m, flags, side)[0] == -1
+    np.testing.assert_array_equal(_unpack(rows)[2], fc)
 
 
 def test_finish_raises_beyond_the_planned_room():
@@ -188,7 +214,9 @@ def test_finish_raises_beyond_the_planned_room():
         cb = np.empty(6, np.float32)
         centroid_bounds(l2, h2, 0, n, cb)
         side = np.empty((4, 6), np.float32)
-        axis, plane2, mid, _, _, _ = pass_group(l2, h2, f2, 0, n, cb, 8, flags, side)
+        rows = _pack(l2, h2, f2)
+        axis, plane2, mid, _, _, _ = pass_group(rows, 0, n, cb, 8, flags, side)
+        l2, h2, f2 = _unpack(rows)
         marked = flags >= 2
         assert marked.sum() > 4
         flags[marked] = STRADDLER_SPLIT  # split them all, whatever the room
@@ -199,15 +227,43 @@ def test_finish_raises_beyond_the_planned_room():
             l_ok[t], r_ok[t] = split_reference(v, f, f2[r], axis, plane2 * np.float32(0.5), l2[r], h2[r], parts[t])
         children = np.zeros((2, 3), np.int64)
         ccb = np.empty((2, 6), np.float32)
-        d_lo, d_hi = np.zeros((12, 3), np.float32), np.zeros((12, 3), np.float32)
-        d_fc = np.full(12, -1, np.int32)
+        d_rows = np.full((12, 8), -1, np.int32).view(np.float32)
         if out:
             with pytest.raises(RuntimeError, match="than the room planned"):
-                finish_group(l2, h2, f2, 0, n, n, SPLIT, mid, flags, side, parts, l_ok, r_ok, d_lo, d_hi, d_fc, 0, 8,
-                             children, ccb)
-            assert (d_fc == -1).all()
+                finish_group(rows, 0, n, n, SPLIT, mid, flags, side, st, parts, l_ok, r_ok, d_rows, 0, 8, children, ccb)
+            assert (d_rows.view(np.int32) == -1).all()
         else:
             with pytest.raises(RuntimeError, match="more split pieces than the room"):
-                finish_group(l2, h2, f2, 0, n, n + room, SPLIT, mid, flags, side, parts, l_ok, r_ok, d_lo, d_hi,
-                             d_fc, -1, 0, children, ccb)
-            assert (f2[n:] == -1).all()  # nothing written past the group's slice
+                finish_group(rows, 0, n, n + room, SPLIT, mid, flags, side, st, parts, l_ok, r_ok, d_rows, -1, 0,
+                             children, ccb)
+            assert (rows.view(np.int32)[n:, 3] == -1).all()  # nothing written past the group's slice
+
+
+def test_split_row_equals_split_reference():
+    """``split_row`` (a 32-byte row's face and box) gives the parts and flags of
+    ``clip.split_reference`` (the face and box as arrays) on every axis, for planes through the
+    box, on its faces and outside it, and for boxes smaller than their triangle's."""
+    from bonsai_bvh.builders.split_pass import split_row
+    from bonsai_bvh.kernels.clip import split_reference
+
+    v, f = mixed_mesh(seed=13)
+    lo, hi, fc = face_references(v, f)
+    rng = np.random.default_rng(13)
+    ext = hi - lo
+    lo = (lo + 0.2 * ext * (rng.random(lo.shape) < 0.3)).astype(np.float32)  # some boxes cut short
+    rows = _pack(lo, hi, fc)
+    ints = rows.view(np.int32)
+    got, want = np.empty((2, 6), np.float32), np.empty((2, 6), np.float32)
+    n_two = 0
+    for r in range(0, len(fc), 7):
+        for axis in range(3):
+            for p in (lo[r, axis], hi[r, axis], np.float32(0.5) * (lo[r, axis] + hi[r, axis]),
+                      np.float32(lo[r, axis] + 0.3 * ext[r, axis]), np.float32(hi[r, axis] + 1)):
+                a = split_row(v, f, rows, ints, r, axis, np.float32(p), got)
+                b = split_reference(v, f, fc[r], axis, np.float32(p), lo[r], hi[r], want)
+                assert a == b
+                for k in (0, 1):
+                    if a[k]:
+                        np.testing.assert_array_equal(got[k], want[k])
+                n_two += a[0] and a[1]
+    assert n_two > 50

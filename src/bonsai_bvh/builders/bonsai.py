@@ -61,6 +61,7 @@ from ..kernels.simd import load8f, store8f
 from ..kernels.sort import argsort_float32
 from ..kernels.tasks import new_counter, next_task, workers
 from ..layouts.binary import compact, new_pool
+from ..layouts.memory import aligned_empty
 from ..options import BonsaiOptions
 from ..registry import register_builder
 from . import topdown
@@ -340,24 +341,29 @@ def top_tree(pool, promoted: np.ndarray, opts):
 
 
 def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None, extra_stats=None,
-                 held_bytes=None, workspace=None) -> BuildResult:
+                 held_bytes=None, workspace=None, rows=None) -> BuildResult:
     """Phases A-D over ``refs`` (reordered in place). ``groups`` (``(G, 2)`` rows ``(b, e)``) and
     the ``t`` that made them skip phase A: BonsaiS brings its own partition (its groups tile the
-    arrays). ``held_bytes``: the bytes of reference arrays alive meanwhile (default: ``refs``),
-    for ``peak_bytes`` (the largest total of the build's arrays at one time: the partition's, or
-    those references with the node pool, the pruning marks and the mini trees' scratch, one group
-    per thread) and ``allocated_bytes`` (every allocation added up)."""
-    cap = refs.face.shape[0]
-    lower, upper, face = refs
-    rows = None
+    arrays), as 32-byte ``rows`` (``(R, 8)`` float32, ``kernels/bins.py``; then ``refs`` is None
+    and the references are unpacked into new arrays). ``held_bytes``: the bytes of reference
+    arrays alive meanwhile (default: ``refs``), for ``peak_bytes`` (the largest total of the
+    build's arrays at one time: the partition's, or those references with the node pool, the
+    pruning marks and the mini trees' scratch, one group per thread) and ``allocated_bytes``
+    (every allocation added up)."""
+    own_rows = rows is None  # packed here (counted here) or the partition's (counted by it)
+    if own_rows:
+        cap = refs.face.shape[0]
+        lower, upper, face = refs
+    else:  # unpacked at the end into arrays made for it
+        cap = rows.shape[0]
+        lower, upper = aligned_empty((cap, 3), np.float32), aligned_empty((cap, 3), np.float32)
+        face = aligned_empty(cap, np.int32)
     if groups is None:
         t = auto_mini_tree_size(cap) if opts.mini_tree_size == "auto" else int(opts.mini_tree_size)
         with timer.phase("partition"):
             rows = packed_rows(refs, workspace)
             groups = midpoint_groups(rows, t)
     with timer.phase("mini trees"):
-        if rows is None:  # BonsaiS: rows of its partition's references
-            rows = packed_rows(refs, workspace)
         pool = new_pool(2 * cap - 1, workspace)
         by_size = np.ascontiguousarray(groups[np.argsort(-(groups[:, 1] - groups[:, 0]), kind="stable")])
         build_mini_trees(rows, by_size, *pool, opts.mini_trees == "binned", 32, *opts.cost_args())
@@ -379,12 +385,16 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     extra_stats = dict(extra_stats or {})
     if held_bytes is None:
         held_bytes = cap * REF_BYTES  # the caller's references, reordered in place
+    if not own_rows:
+        held_bytes += cap * REF_BYTES  # the arrays the rows are unpacked into
     threads = min(numba.get_num_threads(), len(groups))
     per_ref = BINNED_MINI_TREE_SCRATCH_BYTES if opts.mini_trees == "binned" else MINI_TREE_SCRATCH_BYTES
     scratch = int(np.sort(sizes)[::-1][:threads].sum()) * per_ref
     pool_bytes = sum(a.nbytes for a in pool) + deleted.nbytes
-    peak = max(int(extra_stats.get("partition_peak_bytes", 0)), held_bytes + rows.nbytes + pool_bytes + scratch)
-    allocated = (int(extra_stats.get("partition_allocated_bytes", 0)) + rows.nbytes + pool_bytes
+    rows_bytes = rows.nbytes if own_rows else cap * REF_BYTES  # the rows packed here, or the unpacked arrays
+    peak = max(int(extra_stats.get("partition_peak_bytes", 0)),
+               held_bytes + (rows.nbytes if own_rows else 0) + pool_bytes + scratch)
+    allocated = (int(extra_stats.get("partition_allocated_bytes", 0)) + rows_bytes + pool_bytes
                  + int(sizes.sum()) * per_ref)
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),

@@ -62,5 +62,6 @@ def build_bonsais(refs: References, geometry, opts: BonsaiSOptions, progress, wo
     groups = part.groups.copy()
     groups[:, 1] += groups[:, 0]  # (b, n) -> (b, e)
     held = refs.face.shape[0] * REF_BYTES + int(part.stats["partition_result_bytes"])
-    return bonsai_build(References(part.lower, part.upper, part.face), opts, timer, groups=groups, t=t,
-                        extra_stats=part.stats, held_bytes=held, workspace=workspace)
+    # the mini trees build on the partition's 32-byte rows as they are (no packing)
+    return bonsai_build(None, opts, timer, groups=groups, t=t, extra_stats=part.stats, held_bytes=held,
+                        workspace=workspace, rows=part.rows)

@@ -72,6 +72,15 @@ into a new segment with room for it plus ``growth`` ("allocate more memory for t
 other group moves. Once the total would pass ``max_references`` times the triangle count, groups
 fall back to the plain midpoint partition. At the end the groups are gathered, in place in the
 first segment when they fit (else into one new array), so that they tile ``[0, R)``.
+
+**Rows.** The one-pass levels hold the segments as the 32-byte rows of ``kernels/bins.py``
+(``-lower, face, upper, 0``: a row moves with one vector load and store, a box grows by one
+vector maximum); the levels that decide and then apply (candidate planes, huge rows set aside,
+the tests' reference) hold ``(n, 3)`` arrays, packed into rows once, at the first one-pass level
+or at the end. The result is rows (:class:`Partition`), which Bonsai's mini trees build on
+without packing them again. Measured against the ``(n, 3)`` one pass (``ab.py --phases``,
+7 rounds, Sibenik, Living Room, Breakfast Room, Crytek Sponza, bonsais, the same trees): the
+split partition x0.76-0.89 at 1 thread and x0.79-0.82 at 2, the whole build x0.91-0.99.
 ``partition_peak_bytes`` is the largest total of the partition's arrays at one time, the
 caller's references included (they stay alive); ``partition_allocated_bytes`` adds up every
 array the partition allocated.
@@ -87,8 +96,9 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import accumulate_xyz_bins, box_from_row, clear_row_bins, coords4, ref_row
-from ..kernels.simd import splat8f, vget, vmax
+from ..kernels.bins import (ROW, accumulate_xyz_bins, box_from_row, clear_row_bins, coords4, pack_rows, ref_row,
+                            unpack_rows)
+from ..kernels.simd import load8f, splat8f, store8f, vget, vmax
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
@@ -107,7 +117,12 @@ MODE_ALL, MODE_PER_REFERENCE, MODE_MIXED = 0, 1, 2
 MODES = {"all": MODE_ALL, "per_reference": MODE_PER_REFERENCE, "mixed": MODE_MIXED}
 
 ROW_BYTES = REF_BYTES + 1
-"""Bytes of one row of a reference segment: the reference and its decision flag."""
+"""Bytes of one row of a reference segment of ``(n, 3)`` arrays (the levels that decide and then
+apply): the reference and its decision flag."""
+
+PACKED_ROW_BYTES = 4 * ROW + 1
+"""Bytes of one row of a segment of 32-byte rows (``kernels/bins.py``; the one-pass levels): the
+row and its flag."""
 
 # columns of a level's decisions
 D_ACTION, D_AXIS, D_PLANE, D_EXTRA, D_RIGHT, D_KEEP, D_SPLIT, D_HUGE, D_SHRUNK = range(9)
@@ -705,24 +720,22 @@ def apply_level(lower, upper, face, vertices, faces, groups, decisions, out_b, o
 
 
 @kernel
-def compact_in_place(lower, upper, face, src_b, n, dst_b):
-    """Move the groups ``(src_b[g], n[g])`` of one segment to ``dst_b[g]``, in order; every
-    ``dst_b[g] <= src_b[g]`` and groups are given by increasing position, so each move goes down
-    over rows already moved or its own (copied forwards)."""
+def compact_in_place(rows, src_b, n, dst_b):
+    """Move the groups ``(src_b[g], n[g])`` of one segment of 32-byte rows to ``dst_b[g]``, in
+    order; every ``dst_b[g] <= src_b[g]`` and groups are given by increasing position, so each
+    move goes down over rows already moved or its own (copied forwards, a row at a time)."""
     for g in range(src_b.shape[0]):
         s, d = src_b[g], dst_b[g]
         if s == d:
             continue
         for k in range(n[g]):
-            for c in range(3):
-                lower[d + k, c] = lower[s + k, c]
-                upper[d + k, c] = upper[s + k, c]
-            face[d + k] = face[s + k]
+            store8f(rows, ROW * (d + k), load8f(rows, ROW * (s + k)))
 
 
 @parallel_kernel
-def copy_groups(lower, upper, face, src_b, n, d_lower, d_upper, d_face, dst_b):
-    """Copy the groups ``(src_b[g], n[g])`` to ``dst_b[g]`` of other arrays (disjoint ranges)."""
+def copy_groups(rows, src_b, n, d_rows, dst_b):
+    """Copy the groups ``(src_b[g], n[g])`` of 32-byte rows to ``dst_b[g]`` of ``d_rows`` (disjoint
+    ranges)."""
     n_g = src_b.shape[0]
     counter = new_counter()
     for _w in prange(workers(n_g)):
@@ -731,39 +744,55 @@ def copy_groups(lower, upper, face, src_b, n, d_lower, d_upper, d_face, dst_b):
             if g < 0:
                 break
             s, d = src_b[g], dst_b[g]
-            for k in range(n[g]):
-                for c in range(3):
-                    d_lower[d + k, c] = lower[s + k, c]
-                    d_upper[d + k, c] = upper[s + k, c]
-                d_face[d + k] = face[s + k]
+            d_rows[d:d + n[g]] = rows[s:s + n[g]]
 
 
 @parallel_kernel
-def set_aside(lower, upper, face, gb, gn, huge, out):
-    """Move the rows of each group ``(gb[g], gn[g])`` whose box has more than ``huge`` times the half
-    area of the group's box behind the others; ``out[g]`` = how many."""
+def set_aside(rows, gb, gn, huge, out):
+    """Move the 32-byte rows of each group ``(gb[g], gn[g])`` whose box has more than ``huge`` times
+    the half area of the group's box behind the others; ``out[g]`` = how many."""
     for g in prange(gb.shape[0]):
         b, n = gb[g], gn[g]
-        box = np.empty(6, np.float32)
-        rows_box(lower, upper, b, b + n, box)
-        limit = huge * box_area(box)
+        acc = splat8f(-INF32)
+        for i in range(b, b + n):
+            acc = vmax(load8f(rows, ROW * i), acc)
+        limit = huge * half_area(-vget(acc, 0), -vget(acc, 1), -vget(acc, 2), vget(acc, 4), vget(acc, 5), vget(acc, 6))
         j = b + n
         i = b
         while i < j:
-            if half_area(lower[i, 0], lower[i, 1], lower[i, 2], upper[i, 0], upper[i, 1], upper[i, 2]) > limit:
+            if half_area(-rows[i, 0], -rows[i, 1], -rows[i, 2], rows[i, 4], rows[i, 5], rows[i, 6]) > limit:
                 j -= 1
-                swap_rows(lower, upper, face, i, j)
+                ri = load8f(rows, ROW * i)
+                store8f(rows, ROW * i, load8f(rows, ROW * j))
+                store8f(rows, ROW * j, ri)
             else:
                 i += 1
         out[g] = b + n - j
 
 
 class Partition:
-    """The result of :func:`split_partition`: the reference arrays, compact (the groups tile
-    ``[0, R)``), the final groups as ``(G, 2)`` rows ``(b, n)``, and statistics."""
+    """The result of :func:`split_partition`: the references as 32-byte rows (``(R, 8)`` float32,
+    ``kernels/bins.py``), compact (the groups tile ``[0, R)``), the final groups as ``(G, 2)`` rows
+    ``(b, n)``, and statistics. ``lower``, ``upper``, ``face`` (``(R, 3)`` float32 twice, ``(R,)``
+    int32): the same references unpacked, made on first use."""
 
-    def __init__(self, lower, upper, face, groups, stats):
-        self.lower, self.upper, self.face, self.groups, self.stats = lower, upper, face, groups, stats
+    def __init__(self, rows, groups, stats):
+        self.rows, self.groups, self.stats = rows, groups, stats
+        self._refs = None
+
+    def references(self):
+        """``(lower, upper, face)`` unpacked from ``rows`` (new arrays, made once)."""
+        if self._refs is None:
+            n = self.rows.shape[0]
+            lower, upper = aligned_empty((n, 3), np.float32), aligned_empty((n, 3), np.float32)
+            face = aligned_empty(n, np.int32)
+            unpack_rows(self.rows, lower, upper, face)
+            self._refs = (lower, upper, face)
+        return self._refs
+
+    lower = property(lambda self: self.references()[0])
+    upper = property(lambda self: self.references()[1])
+    face = property(lambda self: self.references()[2])
 
 
 class _Ledger:
@@ -871,12 +900,27 @@ def next_level(level, dec, out_b, new_seg, children, children_cb):
     return nxt, nxt_cb, done
 
 
-def _segment(rows: int, ledger: _Ledger):
-    ledger.alloc(rows * ROW_BYTES)
+def _segment(rows: int, ledger: _Ledger, packed: bool):
+    """A segment of ``rows`` rows: ``[rows (n, 8), flags]`` when ``packed`` (32-byte rows, the
+    one-pass levels), else ``[lower, upper, face, flags]``."""
+    ledger.alloc(rows * (PACKED_ROW_BYTES if packed else ROW_BYTES))
     flags = aligned_empty(-(-rows // 8) * 8, np.uint8)  # padded: split_pass reads it by words
     flags.fill(0)
+    if packed:
+        return [aligned_empty((rows, ROW), np.float32), flags]
     return [aligned_empty((rows, 3), np.float32), aligned_empty((rows, 3), np.float32), aligned_empty(rows, np.int32),
             flags]
+
+
+def _pack_segments(segs, ledger: _Ledger):
+    """Turn every segment of ``(n, 3)`` arrays into one of 32-byte rows (its flags kept): once, at
+    the first one-pass level after levels that decided and then applied (or at the end)."""
+    for k, (lo, hi, fc, fl) in enumerate(segs):
+        rows = aligned_empty((fc.shape[0], ROW), np.float32)
+        pack_rows(lo, hi, fc, rows)
+        ledger.alloc(rows.nbytes)
+        ledger.free(fc.shape[0] * REF_BYTES)
+        segs[k] = [rows, fl]
 
 
 def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
@@ -900,12 +944,18 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     capacity = max(n0, min(cap_total, int(math.ceil((1.0 + growth) * n0))))
     # the caller's references stay alive during the build: they are counted too
     ledger = _Ledger(n0 * REF_BYTES)
-    segs = [_segment(capacity, ledger)]
-    lower, upper, face, _ = segs[0]
-    lower[:n0], upper[:n0], face[:n0] = refs.lower, refs.upper, refs.face
+    # the one-pass levels work on 32-byte rows, the others on (n, 3) arrays; the segments are
+    # packed once, at the first one-pass level (the first, unless candidate planes come first)
+    packed = one_pass and not aside and (n_planes == 0 or plane_levels < 1)
+    segs = [_segment(capacity, ledger, packed)]
+    if packed:
+        pack_rows(refs.lower, refs.upper, refs.face, segs[0][0])
+    else:
+        lower, upper, face, _ = segs[0]
+        lower[:n0], upper[:n0], face[:n0] = refs.lower, refs.upper, refs.face
     vertices, faces = geometry
     cb = np.empty(6, np.float32)
-    centroid_bounds(lower, upper, 0, n0, cb)
+    centroid_bounds(refs.lower, refs.upper, 0, n0, cb)
     level = np.array([[0, 0, n0, capacity]], np.int64)  # rows (segment, b, n, cap)
     level_cb = cb[None].copy()
     ledger.alloc(level.nbytes + level_cb.nbytes)  # the level's arrays, of every level, are counted too
@@ -917,6 +967,9 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         levels += 1
         planes = int(n_planes) if levels <= plane_levels else 0
         fused = one_pass and planes == 0 and not aside
+        if fused and not packed:
+            _pack_segments(segs, ledger)
+            packed = True
         n_g = level.shape[0]
         dec = np.zeros((n_g, N_PASS), np.float64)
         side = np.empty((n_g, 4, 6), np.float32) if fused else None
@@ -931,9 +984,9 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         pieces, piece_bytes = [], []  # one_pass: per segment, the straddlers' clipped parts (pass_level's result)
         # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
         for s, idx, part_r, part_cb in parts:
-            lo, hi, fc, fl = segs[s]
+            *refs_s, fl = segs[s]
             whole = idx is None
-            args = (lo, hi, fc, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink))
+            args = (*refs_s, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink))
             if fused:
                 if whole:
                     pieces.append(pass_level(*args, fl, dec, side))
@@ -972,13 +1025,13 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         new_seg = -1
         if seg_rows > 0:
             growths += 1
-            segs.append(_segment(int(seg_rows), ledger))
+            segs.append(_segment(int(seg_rows), ledger, packed))
             grown_rows += int(seg_rows)
             new_seg = len(segs) - 1
         # 3. carry the decisions out (FINAL groups are skipped by the kernels)
-        d_lower, d_upper, d_face, _ = segs[new_seg] if new_seg >= 0 else segs[0]
+        *dest, _ = segs[new_seg] if new_seg >= 0 else segs[0]
         for q, (s, idx, part_r, _) in enumerate(parts):
-            lo, hi, fc, fl = segs[s]
+            *refs_s, fl = segs[s]
             whole = idx is None
             if whole:
                 sub_dec, sub_b, sub_cap, sub_c, sub_cb = dec, out_b, out_cap, children, children_cb
@@ -988,13 +1041,12 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
                 sub_c = np.zeros((2 * idx.size, 3), np.int64)
                 sub_cb = np.empty((2 * idx.size, 6), np.float32)
             if fused:
-                finish_level(lo, hi, fc, part_r, sub_dec, sub_b, sub_cap, fl,
-                             side if whole else np.ascontiguousarray(side[idx]), *pieces[q], d_lower, d_upper,
-                             d_face, sub_c, sub_cb)
+                finish_level(*refs_s, part_r, sub_dec, sub_b, sub_cap, fl,
+                             side if whole else np.ascontiguousarray(side[idx]), *pieces[q], *dest, sub_c, sub_cb)
                 ledger.free(piece_bytes[q])
             else:
-                apply_level(lo, hi, fc, vertices, faces, part_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
-                            sub_cap, fl, d_lower, d_upper, d_face, sub_c, sub_cb)
+                apply_level(*refs_s, vertices, faces, part_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
+                            sub_cap, fl, *dest, sub_c, sub_cb)
             if not whole:
                 children[2 * idx] = sub_c[0::2]
                 children[2 * idx + 1] = sub_c[1::2]
@@ -1006,7 +1058,9 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         ledger.alloc(level.nbytes + level_cb.nbytes + done.nbytes)
         ledger.free(old + scratch)
         final_groups.append(done)
-    # gather the groups into one compact array: in place in the first segment when they fit
+    # gather the groups into one compact array of rows: in place in the first segment when they fit
+    if not packed:
+        _pack_segments(segs, ledger)
     groups = np.concatenate(final_groups)  # every level appends its final groups, the first too
     groups = groups[np.lexsort((groups[:, 1], groups[:, 0]))]  # by segment, then position
     sizes = groups[:, 2]
@@ -1014,29 +1068,26 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     dst = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     first = groups[:, 0] == 0
     if r_total <= capacity:
-        result_bytes = capacity * REF_BYTES  # the first segment's arrays, less its flags
-        out_lower, out_upper, out_face = segs[0][0], segs[0][1], segs[0][2]
-        compact_in_place(out_lower, out_upper, out_face, np.ascontiguousarray(groups[first, 1]),
-                         np.ascontiguousarray(sizes[first]), np.ascontiguousarray(dst[first]))
+        result_bytes = capacity * ROW * 4  # the first segment's rows, less its flags
+        out_rows = segs[0][0]
+        compact_in_place(out_rows, np.ascontiguousarray(groups[first, 1]), np.ascontiguousarray(sizes[first]),
+                         np.ascontiguousarray(dst[first]))
         rest = ~first
     else:
-        result_bytes = r_total * REF_BYTES
+        result_bytes = r_total * ROW * 4
         ledger.alloc(result_bytes)
-        out_lower = aligned_empty((r_total, 3), np.float32)
-        out_upper = aligned_empty((r_total, 3), np.float32)
-        out_face = aligned_empty(r_total, np.int32)
+        out_rows = aligned_empty((r_total, ROW), np.float32)
         rest = np.ones(len(groups), bool)
     for s in np.unique(groups[rest, 0]):
         idx = np.flatnonzero(rest & (groups[:, 0] == s))
-        lo, hi, fc, _ = segs[s]
-        copy_groups(lo, hi, fc, np.ascontiguousarray(groups[idx, 1]), np.ascontiguousarray(sizes[idx]),
-                    out_lower, out_upper, out_face, np.ascontiguousarray(dst[idx]))
+        copy_groups(segs[s][0], np.ascontiguousarray(groups[idx, 1]), np.ascontiguousarray(sizes[idx]), out_rows,
+                    np.ascontiguousarray(dst[idx]))
     n_aside = 0
     if aside and huge < np.inf and len(groups):
         # every huge row of a final group becomes a group of its own (moved behind the others)
         gb_ = np.ascontiguousarray(dst)
         hs = np.zeros(len(groups), np.int64)
-        set_aside(out_lower, out_upper, out_face, gb_, np.ascontiguousarray(sizes), float(huge), hs)
+        set_aside(out_rows, gb_, np.ascontiguousarray(sizes), float(huge), hs)
         n_aside = int(hs.sum())
         rows = []
         for b_, n_, h_ in zip(gb_.tolist(), sizes.tolist(), hs.tolist()):
@@ -1052,4 +1103,4 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
              "straddler_bytes": straddler_bytes}
     segs.clear()
     groups_out = np.ascontiguousarray(np.column_stack([dst, sizes]))
-    return Partition(out_lower[:r_total], out_upper[:r_total], out_face[:r_total], groups_out, stats)
+    return Partition(out_rows[:r_total], groups_out, stats)

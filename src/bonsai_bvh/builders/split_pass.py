@@ -9,7 +9,8 @@ centroid's side, and the straddlers are few (about 0.5 % of the rows of Crytek S
 So this module partitions first and decides afterwards, on the straddlers alone:
 
 1. **Pass** (:func:`pass_group`): Bonsai's midpoint plane of the group; one Hoare partition of
-   the rows by centroid side, every row read once. The rows that lie wholly on one side grow the
+   the rows (32-byte rows of ``kernels/bins.py``, so an exchange is two vector loads and stores)
+   by centroid side, every row read once. The rows that lie wholly on one side grow the
    boxes of DL and DR and the centroid bounds of their side (vector registers); the straddlers
    are marked in the rows' flag bytes (``STRADDLER``), which move with their rows.
 2. **Decision** (:func:`decide_straddlers`): the marked rows are gathered by a scan of the flag
@@ -49,15 +50,14 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import coords4, ref_row
-from ..kernels.clip import split_reference
-from ..kernels.jit import kernel, parallel_kernel
+from ..kernels.bins import ROW, centroid4, ref_row
+from ..kernels.clip import clip_box, tri_coords
+from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.rows import box_area, clear_bounds, grow_box, midpoint_plane, union_area
-from ..kernels.simd import splat8f, vadd, vget, vmax
+from ..kernels.simd import load8f, splat8f, store8f, vget, vmax
 from ..kernels.tasks import new_counter, next_task, workers
 from .split_partition import (D_ACTION, D_AXIS, D_EXTRA, D_HUGE, D_KEEP, D_PLANE, D_RIGHT, D_SHRUNK, D_SPLIT,
-                              FINAL, INF32, KEEP, MODE_ALL, MODE_MIXED, MODE_PER_REFERENCE, N_DEC, SPLIT,
-                              _copy_row)
+                              FINAL, INF32, KEEP, MODE_ALL, MODE_MIXED, MODE_PER_REFERENCE, N_DEC, SPLIT)
 
 D_MID = N_DEC
 """Column of a level's decisions (beyond ``split_partition``'s ``N_DEC``): where the pass put the
@@ -70,21 +70,61 @@ flag is below ``STRADDLER`` (the two-pass path leaves 0 or 1 behind), and the fi
 marks, so outside a level no row is marked."""
 
 
-@kernel
-def _swap(lower, upper, face, flags, i, j):
-    for c in range(3):
-        t = lower[i, c]
-        lower[i, c] = lower[j, c]
-        lower[j, c] = t
-        t = upper[i, c]
-        upper[i, c] = upper[j, c]
-        upper[j, c] = t
-    f = face[i]
-    face[i] = face[j]
-    face[j] = f
+@inline
+def _swap(rows, flags, i, j):
+    """Exchange rows ``i`` and ``j`` and their flags: two 32-byte loads and stores."""
+    ri = load8f(rows, ROW * i)
+    store8f(rows, ROW * i, load8f(rows, ROW * j))
+    store8f(rows, ROW * j, ri)
     g = flags[i]
     flags[i] = flags[j]
     flags[j] = g
+
+
+@inline
+def _move(rows, r, d_rows, q):
+    """``d_rows[q] = rows[r]`` (one 32-byte load and store)."""
+    store8f(d_rows, ROW * q, load8f(rows, ROW * r))
+
+
+@inline
+def _grow_by_row(box, rows, r):
+    """Grow ``box`` (6 floats: lower xyz, upper xyz) by the box of row ``r``."""
+    grow_box(box, -rows[r, 0], -rows[r, 1], -rows[r, 2], rows[r, 4], rows[r, 5], rows[r, 6])
+
+
+@inline
+def _centroid_into(cb, rows, r):
+    """Grow the doubled-centroid bounds ``cb`` by row ``r``'s (``upper - (-lower)``, the scalar
+    code's ``lower + upper`` exactly)."""
+    for c in range(3):
+        x = rows[r, 4 + c] - rows[r, c]
+        cb[c] = min(cb[c], x)
+        cb[3 + c] = max(cb[3 + c], x)
+
+
+@inline
+def _put_box(rows, ints, q, box, fc):
+    """Row ``q`` = the reference of face ``fc`` with ``box`` (6 floats: lower xyz, upper xyz)."""
+    for c in range(3):
+        rows[q, c] = -box[c]
+        rows[q, 4 + c] = box[3 + c]
+    ints[q, 3] = fc
+    rows[q, 7] = 0.0
+
+
+@kernel
+def split_row(vertices, faces, rows, ints, r, axis, p, out):
+    """``kernels.clip.clip_box`` of row ``r`` (its face's triangle and its box) at ``x[axis] = p``:
+    writes ``out[0]`` (the part below) and ``out[1]`` (above), 6 floats each (lower xyz, upper
+    xyz), and returns ``(left_ok, right_ok)`` (``clip.split_reference`` for a 32-byte row)."""
+    x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, ints[r, 3])
+    lok, rok, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5 = clip_box(
+        x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, -rows[r, 0], -rows[r, 1], -rows[r, 2], rows[r, 4], rows[r, 5],
+        rows[r, 6])
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5] = a0, a1, a2, a3, a4, a5
+    out[1, 0], out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5] = b0, b1, b2, b3, b4, b5
+    return lok, rok
 
 
 @kernel
@@ -124,12 +164,15 @@ def marked_rows(flags, b, e):
 
 
 @kernel
-def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
-    """Step 1 for group ``[b, b + n)``: returns ``(axis, plane2, mid, n_dl, n_dr, n_st)`` after the
-    Hoare partition by centroid side of the midpoint plane (``axis`` -1, rows untouched, when the
-    group holds at most ``t_max`` references or all its centroids coincide); ``mid`` is the first
-    row of the right side, ``n_st`` the number of straddlers marked. ``side_cb`` (float32 ``(4, 6)``) gets the boxes of DL and DR, then the
-    doubled-centroid bounds of the left and the right rows that do not straddle."""
+def pass_group(rows, b, n, cb, t_max, flags, side_cb):
+    """Step 1 for group ``[b, b + n)`` of the 32-byte rows ``rows`` (``kernels/bins.py``): returns
+    ``(axis, plane2, mid, n_dl, n_dr, n_st)`` after the Hoare partition by centroid side of the
+    midpoint plane (``axis`` -1, rows untouched, when the group holds at most ``t_max``
+    references or all its centroids coincide); ``mid`` is the first row of the right side,
+    ``n_st`` the number of straddlers marked. ``side_cb`` (float32 ``(4, 6)``) gets the boxes of
+    DL and DR, then the doubled-centroid bounds of the left and the right rows that do not
+    straddle. A row's box grows its side with one vector maximum, its centroid is one vector
+    subtract, an exchange two 32-byte loads and stores."""
     if n <= t_max:
         return -1, np.float32(0), b, 0, 0, 0
     axis, plane2 = midpoint_plane(cb)
@@ -150,21 +193,18 @@ def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
     while True:
         stop_i = False
         while i <= j:
-            la = lower[i, axis]
-            ua = upper[i, axis]
-            left = la + ua < plane2
-            if la < p < ua:
+            c4 = centroid4(rows, i)
+            left = vget(c4, axis) < plane2
+            if -rows[i, axis] < p < rows[i, 4 + axis]:
                 flags[i] = STRADDLER
             else:
-                lo4 = coords4(lower, i)
-                hi4 = coords4(upper, i)
-                c4 = vadd(lo4, hi4)
+                row = load8f(rows, ROW * i)
                 if left:
-                    box_l = vmax(box_l, ref_row(lo4, hi4))
+                    box_l = vmax(box_l, row)
                     cen_l = vmax(cen_l, ref_row(c4, c4))
                     n_dl += 1
                 else:
-                    box_r = vmax(box_r, ref_row(lo4, hi4))
+                    box_r = vmax(box_r, row)
                     cen_r = vmax(cen_r, ref_row(c4, c4))
                     n_dr += 1
             if not left:
@@ -175,21 +215,18 @@ def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
             break
         stop_j = False
         while j > i:
-            la = lower[j, axis]
-            ua = upper[j, axis]
-            left = la + ua < plane2
-            if la < p < ua:
+            c4 = centroid4(rows, j)
+            left = vget(c4, axis) < plane2
+            if -rows[j, axis] < p < rows[j, 4 + axis]:
                 flags[j] = STRADDLER
             else:
-                lo4 = coords4(lower, j)
-                hi4 = coords4(upper, j)
-                c4 = vadd(lo4, hi4)
+                row = load8f(rows, ROW * j)
                 if left:
-                    box_l = vmax(box_l, ref_row(lo4, hi4))
+                    box_l = vmax(box_l, row)
                     cen_l = vmax(cen_l, ref_row(c4, c4))
                     n_dl += 1
                 else:
-                    box_r = vmax(box_r, ref_row(lo4, hi4))
+                    box_r = vmax(box_r, row)
                     cen_r = vmax(cen_r, ref_row(c4, c4))
                     n_dr += 1
             if left:
@@ -198,7 +235,7 @@ def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
             j -= 1
         if not stop_j:  # j == i: row i is the first of the right side
             break
-        _swap(lower, upper, face, flags, i, j)
+        _swap(rows, flags, i, j)
         i += 1
         j -= 1
     _box_from_acc(box_l, side_cb[0])
@@ -209,8 +246,8 @@ def pass_group(lower, upper, face, b, n, cb, t_max, flags, side_cb):
 
 
 @kernel
-def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, st, mode, huge, shrink,
-                      flags, side_cb, out, parts, l_ok, r_ok):
+def decide_straddlers(rows, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, st, mode, huge, shrink, flags, side_cb,
+                      out, parts, l_ok, r_ok):
     """Steps 2-4 for a group after :func:`pass_group`, on its straddlers ``st`` (positions,
     ascending; those below ``mid`` have their centroid on the left): the decision row ``out`` (the
     ``D_*`` columns of ``split_partition``), and ``flags[r] = STRADDLER_SPLIT`` for each straddler
@@ -221,6 +258,7 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
     parts below and above the plane) and ``l_ok[t]``, ``r_ok[t]`` (bool: the part exists); a huge
     straddler is not clipped (both False). :func:`finish_group` takes its pieces from there."""
     p = plane2 * np.float32(0.5)
+    ints = rows.view(np.int32)
     boxes = np.empty((8, 6), np.float32)
     ol, orr, sl, sr, ml, mr, whole, gb = (boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6],
                                           boxes[7])
@@ -233,10 +271,10 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
     for t in range(n_s):  # the plain partition keeps each straddler whole on its centroid's side
         r = st[t]
         if r < mid:
-            grow_box(ol, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            _grow_by_row(ol, rows, r)
             n_ol += 1
         else:
-            grow_box(orr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            _grow_by_row(orr, rows, r)
     n_or = n_s - n_ol
     huge_area = np.inf
     if huge < np.inf:  # the box of every row of the group
@@ -249,12 +287,12 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
     is_huge = np.zeros(n_s, np.bool_)
     for t in range(n_s):
         r = st[t]
-        if huge_area < np.inf and half_area(lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1],
-                                            upper[r, 2]) > huge_area:
+        if huge_area < np.inf and half_area(-rows[r, 0], -rows[r, 1], -rows[r, 2], rows[r, 4], rows[r, 5],
+                                            rows[r, 6]) > huge_area:
             is_huge[t] = True
             l_ok[t] = r_ok[t] = False
         else:
-            l_ok[t], r_ok[t] = split_reference(vertices, faces, face[r], axis, p, lower[r], upper[r], parts[t])
+            l_ok[t], r_ok[t] = split_row(vertices, faces, rows, ints, r, axis, p, parts[t])
     n_sl = n_sr = n_two = n_huge = 0
     for t in range(n_s):
         r = st[t]
@@ -262,10 +300,10 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
         if is_huge[t]:
             n_huge += 1  # never split: whole on its side in the split sets too
             if left_side:
-                grow_box(sl, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                _grow_by_row(sl, rows, r)
                 n_sl += 1
             else:
-                grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                _grow_by_row(sr, rows, r)
                 n_sr += 1
             continue
         if mode == MODE_PER_REFERENCE:
@@ -283,7 +321,7 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
         if lok and rok:
             n_two += 1
         if not lok and not rok:  # no part found: the row stays as it is and goes right
-            grow_box(sr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+            _grow_by_row(sr, rows, r)
             n_sr += 1
     for k in range(N_PASS):
         out[k] = 0.0
@@ -327,8 +365,8 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
                     d_split = ((union_area(dl, pieces[0]) - a_dl) * n_dl + union_area(dl, pieces[0])
                                + (union_area(dr, pieces[1]) - a_dr) * n_dr + union_area(dr, pieces[1]))
                     for k in range(3):
-                        whole[k] = lower[r, k]
-                        whole[3 + k] = upper[r, k]
+                        whole[k] = -rows[r, k]
+                        whole[3 + k] = rows[r, 4 + k]
                     if left_side:
                         d_keep = (union_area(dl, whole) - a_dl) * n_dl + union_area(dl, whole)
                     else:
@@ -353,10 +391,10 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
                     m_r += 1
                 n_shrunk += 1
             elif left_side:
-                grow_box(ml, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                _grow_by_row(ml, rows, r)
                 m_l += 1
             else:
-                grow_box(mr, lower[r, 0], lower[r, 1], lower[r, 2], upper[r, 0], upper[r, 1], upper[r, 2])
+                _grow_by_row(mr, rows, r)
                 m_r += 1
         if m_l > 0 and m_r > 0:
             cost_per = box_area(ml) * m_l + box_area(mr) * m_r
@@ -384,19 +422,19 @@ def decide_straddlers(lower, upper, face, vertices, faces, n, axis, plane2, mid,
 
 
 @parallel_kernel
-def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, flags, out,
-               side_cb):
+def pass_level(rows, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, flags, out, side_cb):
     """Steps 1-4 (:func:`pass_group`, :func:`decide_straddlers`) for every group ``(b, n, cap)`` of
-    a level in one segment: ``out`` gets one row of ``N_PASS`` decisions per group, ``side_cb`` one
+    a level in one segment (its 32-byte rows and flags): ``out`` gets one row of ``N_PASS`` decisions per group, ``side_cb`` one
     ``(4, 6)`` block (the boxes of DL and DR, the centroid bounds of the two sides' disjoint
     rows). The groups are taken largest first (a level often holds one group far larger than the
     others; the order changes no result).
 
-    Returns the straddlers' clipped parts for :func:`finish_level`: ``(parts, l_ok, r_ok, first)``,
-    float32 ``(S, 2, 6)``, bool ``(S,)`` twice and int64 ``(G + 1,)``, where group ``g``'s
-    straddlers, ascending by row, are entries ``[first[g], first[g + 1])``. The passes run first
-    and count the straddlers, then the decisions, each group's into its entries (clipping a
-    straddler again in the finish took about a third of the finish on Crytek Sponza)."""
+    Returns the straddlers for :func:`finish_level`: ``(rows, parts, l_ok, r_ok, first)``, int64
+    ``(S,)``, float32 ``(S, 2, 6)``, bool ``(S,)`` twice and int64 ``(G + 1,)``, where group
+    ``g``'s straddlers, ascending by row, are entries ``[first[g], first[g + 1])``: their rows and
+    clipped parts. The passes run first and count the straddlers, then the decisions, each
+    group's into its entries (clipping a straddler again in the finish took about a third of the
+    finish on Crytek Sponza)."""
     n_g = groups.shape[0]
     order = np.argsort(-groups[:, 1])
     p_axis = np.empty(n_g, np.int64)
@@ -412,8 +450,8 @@ def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mo
             if k < 0:
                 break
             g = order[k]
-            axis, plane2, mid, n_dl, n_dr, m = pass_group(lower, upper, face, groups[g, 0], groups[g, 1],
-                                                          groups_cb[g], t_max, flags, side_cb[g])
+            axis, plane2, mid, n_dl, n_dr, m = pass_group(rows, groups[g, 0], groups[g, 1], groups_cb[g], t_max,
+                                                          flags, side_cb[g])
             p_axis[g], p_plane[g], p_mid[g], p_dl[g], p_dr[g] = axis, plane2, mid, n_dl, n_dr
             if axis < 0:
                 for c in range(N_PASS):
@@ -425,6 +463,7 @@ def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mo
     for g in range(n_g):
         first[g + 1] = first[g] + n_st[g]
     total = first[n_g]
+    st_rows = np.empty(total, np.int64)
     parts = np.empty((total, 2, 6), np.float32)
     l_ok = np.zeros(total, np.bool_)
     r_ok = np.zeros(total, np.bool_)
@@ -441,31 +480,24 @@ def pass_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mo
             n = groups[g, 1]
             f0 = first[g]
             f1 = first[g + 1]
-            st = marked_rows(flags, b, b + n)
-            decide_straddlers(lower, upper, face, vertices, faces, n, p_axis[g], p_plane[g], p_mid[g], p_dl[g],
-                              p_dr[g], st, mode, huge, shrink, flags, side_cb[g], out[g], parts[f0:f1],
-                              l_ok[f0:f1], r_ok[f0:f1])
-    return parts, l_ok, r_ok, first
+            st = st_rows[f0:f1]
+            st[:] = marked_rows(flags, b, b + n)
+            decide_straddlers(rows, vertices, faces, n, p_axis[g], p_plane[g], p_mid[g], p_dl[g], p_dr[g], st, mode,
+                              huge, shrink, flags, side_cb[g], out[g], parts[f0:f1], l_ok[f0:f1], r_ok[f0:f1])
+    return st_rows, parts, l_ok, r_ok, first
 
 
 @kernel
-def _centroid_into(cb, lo, hi):
-    for c in range(3):
-        x = lo[c] + hi[c]
-        cb[c] = min(cb[c], x)
-        cb[3 + c] = max(cb[3 + c], x)
-
-
-@kernel
-def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, parts, l_ok, r_ok, d_lower, d_upper,
-                 d_face, d, d_cap, children, children_cb):
-    """Step 3 (see the module docstring) for a group that :func:`pass_group` partitioned and the
-    driver decided ``action`` (KEEP or SPLIT) for: the two children as ``(b, n, cap)`` rows and
-    their centroid bounds. ``parts``, ``l_ok``, ``r_ok``: the pieces of the group's straddlers, in
-    row order, as :func:`decide_straddlers` clipped them (read for those marked
-    ``STRADDLER_SPLIT``). ``d >= 0``: the SPLIT does not fit in the slice ``[b, b + cap)``; the
-    left set keeps all of it and the right set goes to rows ``[d, d + d_cap)`` of ``d_*``."""
-    st = marked_rows(flags, b, b + n)
+def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, r_ok, d_rows, d, d_cap, children,
+                 children_cb):
+    """Step 3 (see the module docstring) for a group of the 32-byte rows ``rows`` that
+    :func:`pass_group` partitioned and the driver decided ``action`` (KEEP or SPLIT) for: the two
+    children as ``(b, n, cap)`` rows and their centroid bounds. ``st``: the rows of the group
+    marked a straddler (int64, ascending; the marks were read once, by :func:`pass_level`, and no
+    row has moved since); ``parts``, ``l_ok``, ``r_ok``: their pieces, as
+    :func:`decide_straddlers` clipped them (read for those marked ``STRADDLER_SPLIT``).
+    ``d >= 0``: the SPLIT does not fit in the slice ``[b, b + cap)``; the left set keeps all of it
+    and the right set goes to rows ``[d, d + d_cap)`` of ``d_rows``."""
     n_s = st.shape[0]
     e = b + n
     for k in range(6):
@@ -475,23 +507,22 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
         for t in range(n_s):
             r = st[t]
             flags[r] = 0
-            _centroid_into(children_cb[0] if r < mid else children_cb[1], lower[r], upper[r])
+            _centroid_into(children_cb[0] if r < mid else children_cb[1], rows, r)
         n_left = mid - b
         n_right = n - n_left
     else:
         # the straddlers' rows, set aside
-        s_lower = np.empty((n_s, 3), np.float32)
-        s_upper = np.empty((n_s, 3), np.float32)
-        s_face = np.empty(n_s, np.int32)
+        s_rows = np.empty((n_s, 8), np.float32)
         s_split = np.empty(n_s, np.bool_)
         n_ol = 0
         for t in range(n_s):
             r = st[t]
-            _copy_row(lower, upper, face, r, s_lower, s_upper, s_face, t)
+            _move(rows, r, s_rows, t)
             s_split[t] = flags[r] == STRADDLER_SPLIT
             flags[r] = 0
             if r < mid:
                 n_ol += 1
+        s_ints = s_rows.view(np.int32)
         n_dl = mid - b - n_ol
         n_dr = e - mid - (n_s - n_ol)
         # close the holes: DL to [b, b + n_dl) with rows from the inner end of the left side, DR to
@@ -505,7 +536,7 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
             while top >= 0 and st[top] == k:
                 top -= 1
                 k -= 1
-            _copy_row(lower, upper, face, k, lower, upper, face, h)
+            _move(rows, k, rows, h)
             k -= 1
         r0 = e - n_dr
         bottom = n_ol
@@ -517,13 +548,13 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
             while bottom < n_s and st[bottom] == k:
                 bottom += 1
                 k += 1
-            _copy_row(lower, upper, face, k, lower, upper, face, h)
+            _move(rows, k, rows, h)
             k += 1
-        # the straddlers' outcomes, in their order: left rows, right rows
-        l_box = np.empty((n_s, 6), np.float32)
-        l_face = np.empty(n_s, np.int32)
-        r_box = np.empty((n_s, 6), np.float32)
-        r_face = np.empty(n_s, np.int32)
+        # the straddlers' outcomes as rows, in their order: left rows, right rows
+        l_rows = np.empty((n_s, 8), np.float32)
+        r_rows = np.empty((n_s, 8), np.float32)
+        l_ints = l_rows.view(np.int32)
+        r_ints = r_rows.view(np.int32)
         n_lo = n_ro = 0
         for t in range(n_s):
             lok = rok = False
@@ -533,50 +564,32 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
             pieces = parts[t]
             if lok or rok:
                 if lok:
-                    for c in range(6):
-                        l_box[n_lo, c] = pieces[0, c]
-                    l_face[n_lo] = s_face[t]
+                    _put_box(l_rows, l_ints, n_lo, pieces[0], s_ints[t, 3])
                     n_lo += 1
                 if rok:
-                    for c in range(6):
-                        r_box[n_ro, c] = pieces[1, c]
-                    r_face[n_ro] = s_face[t]
+                    _put_box(r_rows, r_ints, n_ro, pieces[1], s_ints[t, 3])
                     n_ro += 1
-            else:  # kept whole, or no part found (then it goes right)
-                go_left = st[t] < mid and not s_split[t]
-                if go_left:
-                    for c in range(3):
-                        l_box[n_lo, c] = s_lower[t, c]
-                        l_box[n_lo, 3 + c] = s_upper[t, c]
-                    l_face[n_lo] = s_face[t]
-                    n_lo += 1
-                else:
-                    for c in range(3):
-                        r_box[n_ro, c] = s_lower[t, c]
-                        r_box[n_ro, 3 + c] = s_upper[t, c]
-                    r_face[n_ro] = s_face[t]
-                    n_ro += 1
+            elif st[t] < mid and not s_split[t]:  # kept whole on the left
+                _move(s_rows, t, l_rows, n_lo)
+                n_lo += 1
+            else:  # kept whole on the right, or no part found (then it goes right)
+                _move(s_rows, t, r_rows, n_ro)
+                n_ro += 1
         g0 = b + n_dl
         for t in range(n_lo):
-            for c in range(3):
-                lower[g0 + t, c] = l_box[t, c]
-                upper[g0 + t, c] = l_box[t, 3 + c]
-            face[g0 + t] = l_face[t]
-            _centroid_into(children_cb[0], l_box[t, :3], l_box[t, 3:])
+            _move(l_rows, t, rows, g0 + t)
+            _centroid_into(children_cb[0], l_rows, t)
         for t in range(n_ro):
-            _centroid_into(children_cb[1], r_box[t, :3], r_box[t, 3:])
+            _centroid_into(children_cb[1], r_rows, t)
         n_left = n_dl + n_lo
         n_right = n_dr + n_ro
         if d >= 0:
             if n_right > d_cap:
                 raise RuntimeError("split partition: a right set larger than the room planned for it")
             for t in range(n_ro):
-                for c in range(3):
-                    d_lower[d + t, c] = r_box[t, c]
-                    d_upper[d + t, c] = r_box[t, 3 + c]
-                d_face[d + t] = r_face[t]
+                _move(r_rows, t, d_rows, d + t)
             for t in range(n_dr):
-                _copy_row(lower, upper, face, r0 + t, d_lower, d_upper, d_face, d + n_ro + t)
+                _move(rows, r0 + t, d_rows, d + n_ro + t)
             children[0, 0] = b
             children[0, 1] = n_left
             children[0, 2] = cap
@@ -591,10 +604,7 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
         for t in range(n_ro):
             if q == r0:
                 q = e
-            for c in range(3):
-                lower[q, c] = r_box[t, c]
-                upper[q, c] = r_box[t, 3 + c]
-            face[q] = r_face[t]
+            _move(r_rows, t, rows, q)
             q += 1
     # rebalance the free space between the children, in proportion to their sizes: the right set
     # starts free_left rows later. Its order is free, so only its first rows move, to its end
@@ -606,7 +616,7 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
     src = b + n_left
     dst = b + n_left + max(n_right, free_left)
     for t in range(k):
-        _copy_row(lower, upper, face, src + t, lower, upper, face, dst + t)
+        _move(rows, src + t, rows, dst + t)
     children[0, 0] = b
     children[0, 1] = n_left
     children[0, 2] = n_left + free_left
@@ -616,13 +626,13 @@ def finish_group(lower, upper, face, b, n, cap, action, mid, flags, side_cb, par
 
 
 @parallel_kernel
-def finish_level(lower, upper, face, groups, decisions, out_b, out_cap, flags, side_cb, parts, l_ok, r_ok, first,
-                 d_lower, d_upper, d_face, children, children_cb):
-    """:func:`finish_group` for every group of a level in one segment that is split (action KEEP or
-    SPLIT); ``out_b[g] >= 0`` sends the right set of group ``g`` to ``d_*`` at ``out_b[g]``
-    (``out_cap[g]`` rows). ``parts``, ``l_ok``, ``r_ok``, ``first``: the straddlers' pieces as
-    :func:`pass_level` returned them. The groups are taken largest first, as in
-    :func:`pass_level`."""
+def finish_level(rows, groups, decisions, out_b, out_cap, flags, side_cb, st_rows, parts, l_ok, r_ok, first, d_rows,
+                 children, children_cb):
+    """:func:`finish_group` for every group of a level in one segment (its 32-byte rows and
+    flags) that is split (action KEEP or SPLIT); ``out_b[g] >= 0`` sends the right set of group
+    ``g`` to ``d_rows`` at ``out_b[g]`` (``out_cap[g]`` rows). ``st_rows``, ``parts``,
+    ``l_ok``, ``r_ok``, ``first``: the straddlers as :func:`pass_level` returned them. The groups
+    are taken largest first, as in :func:`pass_level`."""
     n_g = groups.shape[0]
     order = np.argsort(-groups[:, 1])
     counter = new_counter()
@@ -637,6 +647,6 @@ def finish_level(lower, upper, face, groups, decisions, out_b, out_cap, flags, s
                 continue
             f0 = first[g]
             f1 = first[g + 1]
-            finish_group(lower, upper, face, groups[g, 0], groups[g, 1], groups[g, 2], a, int(decisions[g, D_MID]),
-                         flags, side_cb[g], parts[f0:f1], l_ok[f0:f1], r_ok[f0:f1], d_lower, d_upper, d_face,
-                         out_b[g], out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
+            finish_group(rows, groups[g, 0], groups[g, 1], groups[g, 2], a, int(decisions[g, D_MID]), flags,
+                         side_cb[g], st_rows[f0:f1], parts[f0:f1], l_ok[f0:f1], r_ok[f0:f1], d_rows, out_b[g],
+                         out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
