@@ -21,7 +21,10 @@ only decide where the pre-splitting pass stops; not re-measured when bonsais mov
 def build_sweep_pre(refs: References, geometry, opts: SweepPreOptions, progress, workspace=None) -> BuildResult:
     timer = PhaseTimer(progress)
     part, t = partition_for(refs, geometry, opts, timer, AUTO_REFS_PER_GROUP)
-    # the partition leaves its groups compact (they tile the arrays): the sweep takes them as they are
-    result = sweep_build(References(part.lower, part.upper, part.face), opts, timer, workspace)
+    # the partition leaves its groups compact (they tile the rows): the sweep takes them as they
+    # are, unpacked (the rows are let go before it runs)
+    refs_out = References(*part.references())
+    part.rows = None
+    result = sweep_build(refs_out, opts, timer, workspace)
     result.stats.update(part.stats, mini_tree_size=t)
     return result
