@@ -23,8 +23,9 @@ def build_sweep_pre(refs: References, geometry, opts: SweepPreOptions, progress,
     part, t = partition_for(refs, geometry, opts, timer, AUTO_REFS_PER_GROUP)
     # the partition leaves its groups compact (they tile the rows): the sweep takes them as they
     # are, unpacked (the rows are let go before it runs)
-    refs_out = References(*part.references())
-    part.rows = None
+    with timer.phase("unpack"):
+        refs_out = References(*part.references())
+        part.rows = None
     result = sweep_build(refs_out, opts, timer, workspace)
     result.stats.update(part.stats, mini_tree_size=t)
     return result
