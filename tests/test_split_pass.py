@@ -58,7 +58,7 @@ def _assert_same(a, b, n_faces, plane_groups=0):
         np.testing.assert_array_equal(x, y)
     # the same splits, growths, levels and bytes, but for the one pass's boxes of the sides (4 x 6
     # float32 per group of every level, counted with the level's arrays)
-    by = ("partition_allocated_bytes", "partition_peak_bytes", "straddlers_clipped", "straddler_bytes")
+    by = ("partition_allocated_bytes", "partition_peak_bytes", "straddlers_clipped", "straddler_bytes", "rows_repacked")
     assert {k: v for k, v in a.stats.items() if k not in by} == {k: v for k, v in b.stats.items() if k not in by}
     extra = b.stats["partition_allocated_bytes"] - a.stats["partition_allocated_bytes"]
     # the levels hold 1 + 2 (splits + keeps) groups in all (every group not final has two
@@ -72,16 +72,13 @@ def _assert_same(a, b, n_faces, plane_groups=0):
     assert a.stats["straddlers_clipped"] == 0 and a.stats["straddler_bytes"] == 0
     # The decide-then-apply path holds (n, 3) arrays (29 bytes a row with its flag) and packs them
     # into 32-byte rows at the end (32 bytes a row allocated, 28 freed); the one pass holds rows
-    # from the start (33 bytes a row)
+    # (33 bytes a row) from the start, or after the candidate planes' levels (then it packs the
+    # segments made until then): every row it did not pack is 28 bytes fewer
     seg_rows = a.stats["reference_capacity"] + a.stats["grown_rows"]
+    assert a.stats["rows_repacked"] == seg_rows
+    assert (b.stats["rows_repacked"] > 0) == (plane_groups > 0)
     levels = 96 * (1 + 2 * (a.stats["split_steps"] + a.stats["plain_steps"]) - plane_groups)
-    # (with candidate planes first, the one pass packs at its first level: only the segments made
-    # after that, some of the grown rows, are rows from the start)
-    fewer = levels + b.stats["straddler_bytes"] - extra
-    if plane_groups:
-        assert fewer % 28 == 0 and 0 <= fewer <= 28 * a.stats["grown_rows"]
-    else:
-        assert fewer == 28 * seg_rows
+    assert extra == levels + b.stats["straddler_bytes"] - 28 * (seg_rows - b.stats["rows_repacked"])
     assert b.stats["partition_peak_bytes"] >= n_faces * 28 + 33 * a.stats["reference_capacity"]
     assert b.stats["partition_peak_bytes"] <= a.stats["partition_peak_bytes"] + levels + b.stats[
         "straddler_bytes"] + 4 * seg_rows

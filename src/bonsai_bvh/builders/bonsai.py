@@ -54,10 +54,9 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import ROW, partition_row_plane, rows_box, rows_centroid_bounds, unpack_rows
+from ..kernels.bins import copy_row, partition_row_plane, rows_box, rows_centroid_bounds, unpack_rows
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.rows import REF_BYTES, midpoint_plane
-from ..kernels.simd import load8f, store8f
 from ..kernels.sort import argsort_float32
 from ..kernels.tasks import new_counter, next_task, workers
 from ..layouts.binary import compact, new_pool
@@ -159,7 +158,7 @@ def build_group(rows, b, e, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf
     n = e - b
     box = np.empty((n, 8), np.float32)
     for i in range(n):
-        store8f(box, ROW * i, load8f(rows, ROW * (b + i)))
+        copy_row(rows, b + i, box, i)
     orders = np.empty((3, n), np.int32)
     keys = np.empty(n, np.float32)
     sk = np.empty(2 * n, np.uint32)
@@ -177,7 +176,7 @@ def build_group(rows, b, e, p_lower, p_upper, p_first, p_count, ct, ci, min_leaf
             p_first[s] += b
     order = orders[0]
     for k in range(n):  # the group's rows in leaf order, from the copy
-        store8f(rows, ROW * (b + k), load8f(box, ROW * order[k]))
+        copy_row(box, order[k], rows, b + k)
 
 
 MINI_TREE_SCRATCH_BYTES = 32 + 12 + 4 + 4 + 4 + 8 + 4 + 1 + 4
@@ -385,17 +384,13 @@ def bonsai_build(refs: References, opts, timer: PhaseTimer, groups=None, t=None,
     extra_stats = dict(extra_stats or {})
     if held_bytes is None:
         held_bytes = cap * REF_BYTES  # the caller's references, reordered in place
-    if not own_rows:
-        held_bytes += cap * REF_BYTES  # the arrays the rows are unpacked into
+    made = rows.nbytes if own_rows else cap * REF_BYTES  # the rows packed here, or the arrays unpacked into
     threads = min(numba.get_num_threads(), len(groups))
     per_ref = BINNED_MINI_TREE_SCRATCH_BYTES if opts.mini_trees == "binned" else MINI_TREE_SCRATCH_BYTES
     scratch = int(np.sort(sizes)[::-1][:threads].sum()) * per_ref
     pool_bytes = sum(a.nbytes for a in pool) + deleted.nbytes
-    rows_bytes = rows.nbytes if own_rows else cap * REF_BYTES  # the rows packed here, or the unpacked arrays
-    peak = max(int(extra_stats.get("partition_peak_bytes", 0)),
-               held_bytes + (rows.nbytes if own_rows else 0) + pool_bytes + scratch)
-    allocated = (int(extra_stats.get("partition_allocated_bytes", 0)) + rows_bytes + pool_bytes
-                 + int(sizes.sum()) * per_ref)
+    peak = max(int(extra_stats.get("partition_peak_bytes", 0)), held_bytes + made + pool_bytes + scratch)
+    allocated = int(extra_stats.get("partition_allocated_bytes", 0)) + made + pool_bytes + int(sizes.sum()) * per_ref
     stats = {"mini_tree_size": t, "mini_trees": int(len(groups)), "group_size_min": int(sizes.min()),
              "group_size_mean": float(sizes.mean()), "group_size_max": int(sizes.max()),
              "groups_over_size": int((sizes > t).sum()), "pruned_nodes": int(deleted.sum()),

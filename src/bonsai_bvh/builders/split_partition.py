@@ -96,9 +96,11 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import (ROW, accumulate_xyz_bins, box_from_row, clear_row_bins, coords4, pack_rows, ref_row,
-                            unpack_rows)
-from ..kernels.simd import load8f, splat8f, store8f, vget, vmax
+from ..kernels.bins import (ROW, accumulate_xyz_bins, box_from_row, clear_row_bins, coords4, copy_row, pack_rows,
+                            ref_row, unpack_rows)
+from ..kernels.bins import rows_box as row_union  # (kernels.rows has the (n, 3) arrays' rows_box and swap_rows)
+from ..kernels.bins import swap_rows as row_swap
+from ..kernels.simd import splat8f, vget, vmax
 from ..kernels.clip import split_reference
 from ..kernels.jit import kernel, parallel_kernel
 from ..kernels.tasks import new_counter, next_task, workers
@@ -729,7 +731,7 @@ def compact_in_place(rows, src_b, n, dst_b):
         if s == d:
             continue
         for k in range(n[g]):
-            store8f(rows, ROW * (d + k), load8f(rows, ROW * (s + k)))
+            copy_row(rows, s + k, rows, d + k)
 
 
 @parallel_kernel
@@ -753,18 +755,15 @@ def set_aside(rows, gb, gn, huge, out):
     the half area of the group's box behind the others; ``out[g]`` = how many."""
     for g in prange(gb.shape[0]):
         b, n = gb[g], gn[g]
-        acc = splat8f(-INF32)
-        for i in range(b, b + n):
-            acc = vmax(load8f(rows, ROW * i), acc)
-        limit = huge * half_area(-vget(acc, 0), -vget(acc, 1), -vget(acc, 2), vget(acc, 4), vget(acc, 5), vget(acc, 6))
+        box = np.empty(ROW, np.float32)
+        row_union(rows, b, b + n, box)
+        limit = huge * half_area(-box[0], -box[1], -box[2], box[4], box[5], box[6])
         j = b + n
         i = b
         while i < j:
             if half_area(-rows[i, 0], -rows[i, 1], -rows[i, 2], rows[i, 4], rows[i, 5], rows[i, 6]) > limit:
                 j -= 1
-                ri = load8f(rows, ROW * i)
-                store8f(rows, ROW * i, load8f(rows, ROW * j))
-                store8f(rows, ROW * j, ri)
+                row_swap(rows, i, j)
             else:
                 i += 1
         out[g] = b + n - j
@@ -912,15 +911,19 @@ def _segment(rows: int, ledger: _Ledger, packed: bool):
             flags]
 
 
-def _pack_segments(segs, ledger: _Ledger):
+def _pack_segments(segs, ledger: _Ledger) -> int:
     """Turn every segment of ``(n, 3)`` arrays into one of 32-byte rows (its flags kept): once, at
-    the first one-pass level after levels that decided and then applied (or at the end)."""
+    the first one-pass level after levels that decided and then applied (or at the end). Returns
+    the rows packed."""
+    packed = 0
     for k, (lo, hi, fc, fl) in enumerate(segs):
         rows = aligned_empty((fc.shape[0], ROW), np.float32)
         pack_rows(lo, hi, fc, rows)
         ledger.alloc(rows.nbytes)
         ledger.free(fc.shape[0] * REF_BYTES)
         segs[k] = [rows, fl]
+        packed += fc.shape[0]
+    return packed
 
 
 def split_partition(refs, geometry, t_max: int, growth: float, max_references: float, mode="per_reference",
@@ -944,9 +947,13 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     capacity = max(n0, min(cap_total, int(math.ceil((1.0 + growth) * n0))))
     # the caller's references stay alive during the build: they are counted too
     ledger = _Ledger(n0 * REF_BYTES)
+    def one_pass_level(k):  # whether level k (from 1) partitions first and decides on the straddlers
+        return one_pass and not aside and (int(n_planes) if k <= plane_levels else 0) == 0
+
     # the one-pass levels work on 32-byte rows, the others on (n, 3) arrays; the segments are
     # packed once, at the first one-pass level (the first, unless candidate planes come first)
-    packed = one_pass and not aside and (n_planes == 0 or plane_levels < 1)
+    packed = one_pass_level(1)
+    repacked = 0
     segs = [_segment(capacity, ledger, packed)]
     if packed:
         pack_rows(refs.lower, refs.upper, refs.face, segs[0][0])
@@ -966,9 +973,9 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
     while level.shape[0]:
         levels += 1
         planes = int(n_planes) if levels <= plane_levels else 0
-        fused = one_pass and planes == 0 and not aside
+        fused = one_pass_level(levels)
         if fused and not packed:
-            _pack_segments(segs, ledger)
+            repacked += _pack_segments(segs, ledger)
             packed = True
         n_g = level.shape[0]
         dec = np.zeros((n_g, N_PASS), np.float64)
@@ -1060,7 +1067,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         final_groups.append(done)
     # gather the groups into one compact array of rows: in place in the first segment when they fit
     if not packed:
-        _pack_segments(segs, ledger)
+        repacked += _pack_segments(segs, ledger)
     groups = np.concatenate(final_groups)  # every level appends its final groups, the first too
     groups = groups[np.lexsort((groups[:, 1], groups[:, 0]))]  # by segment, then position
     sizes = groups[:, 2]
@@ -1097,7 +1104,7 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         dst, sizes = (np.array([x[k] for x in rows], np.int64) for k in (0, 1))
     stats = {"references_after_partition": r_total, "huge_set_aside": n_aside, "split_steps": n_split, "plain_steps": n_keep,
              "partition_levels": levels, "growths": growths, "grown_rows": grown_rows,
-             "reference_capacity": int(capacity), "huge_straddlers_kept": n_huge, "one_piece_shrunk": n_shrunk,
+             "reference_capacity": int(capacity), "rows_repacked": int(repacked), "huge_straddlers_kept": n_huge, "one_piece_shrunk": n_shrunk,
              "partition_peak_bytes": int(ledger.peak), "partition_allocated_bytes": int(ledger.allocated),
              "partition_result_bytes": int(result_bytes), "straddlers_clipped": n_straddlers,
              "straddler_bytes": straddler_bytes}

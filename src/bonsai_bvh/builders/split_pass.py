@@ -50,11 +50,11 @@ import numpy as np
 from numba import prange
 
 from ..kernels.aabb import half_area
-from ..kernels.bins import ROW, centroid4, ref_row
-from ..kernels.clip import clip_box, tri_coords
+from ..kernels.bins import ROW, centroid4, copy_row, ref_row, swap_rows
+from ..kernels.clip import split_face_box
 from ..kernels.jit import inline, kernel, parallel_kernel
 from ..kernels.rows import box_area, clear_bounds, grow_box, midpoint_plane, union_area
-from ..kernels.simd import load8f, splat8f, store8f, vget, vmax
+from ..kernels.simd import load8f, splat8f, vget, vmax
 from ..kernels.tasks import new_counter, next_task, workers
 from .split_partition import (D_ACTION, D_AXIS, D_EXTRA, D_HUGE, D_KEEP, D_PLANE, D_RIGHT, D_SHRUNK, D_SPLIT,
                               FINAL, INF32, KEEP, MODE_ALL, MODE_MIXED, MODE_PER_REFERENCE, N_DEC, SPLIT)
@@ -72,19 +72,11 @@ marks, so outside a level no row is marked."""
 
 @inline
 def _swap(rows, flags, i, j):
-    """Exchange rows ``i`` and ``j`` and their flags: two 32-byte loads and stores."""
-    ri = load8f(rows, ROW * i)
-    store8f(rows, ROW * i, load8f(rows, ROW * j))
-    store8f(rows, ROW * j, ri)
+    """Exchange rows ``i`` and ``j`` and their flags."""
+    swap_rows(rows, i, j)
     g = flags[i]
     flags[i] = flags[j]
     flags[j] = g
-
-
-@inline
-def _move(rows, r, d_rows, q):
-    """``d_rows[q] = rows[r]`` (one 32-byte load and store)."""
-    store8f(d_rows, ROW * q, load8f(rows, ROW * r))
 
 
 @inline
@@ -115,16 +107,11 @@ def _put_box(rows, ints, q, box, fc):
 
 @kernel
 def split_row(vertices, faces, rows, ints, r, axis, p, out):
-    """``kernels.clip.clip_box`` of row ``r`` (its face's triangle and its box) at ``x[axis] = p``:
-    writes ``out[0]`` (the part below) and ``out[1]`` (above), 6 floats each (lower xyz, upper
-    xyz), and returns ``(left_ok, right_ok)`` (``clip.split_reference`` for a 32-byte row)."""
-    x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, ints[r, 3])
-    lok, rok, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5 = clip_box(
-        x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, -rows[r, 0], -rows[r, 1], -rows[r, 2], rows[r, 4], rows[r, 5],
-        rows[r, 6])
-    out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5] = a0, a1, a2, a3, a4, a5
-    out[1, 0], out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5] = b0, b1, b2, b3, b4, b5
-    return lok, rok
+    """``clip.split_face_box`` of row ``r`` (its face's triangle and its box) at ``x[axis] = p``:
+    ``out[0]`` and ``out[1]`` the parts below and above (6 floats each), returns
+    ``(left_ok, right_ok)``."""
+    return split_face_box(vertices, faces, ints[r, 3], axis, p, -rows[r, 0], -rows[r, 1], -rows[r, 2], rows[r, 4],
+                          rows[r, 5], rows[r, 6], out)
 
 
 @kernel
@@ -517,7 +504,7 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
         n_ol = 0
         for t in range(n_s):
             r = st[t]
-            _move(rows, r, s_rows, t)
+            copy_row(rows, r, s_rows, t)
             s_split[t] = flags[r] == STRADDLER_SPLIT
             flags[r] = 0
             if r < mid:
@@ -536,7 +523,7 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
             while top >= 0 and st[top] == k:
                 top -= 1
                 k -= 1
-            _move(rows, k, rows, h)
+            copy_row(rows, k, rows, h)
             k -= 1
         r0 = e - n_dr
         bottom = n_ol
@@ -548,7 +535,7 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
             while bottom < n_s and st[bottom] == k:
                 bottom += 1
                 k += 1
-            _move(rows, k, rows, h)
+            copy_row(rows, k, rows, h)
             k += 1
         # the straddlers' outcomes as rows, in their order: left rows, right rows
         l_rows = np.empty((n_s, 8), np.float32)
@@ -570,14 +557,14 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
                     _put_box(r_rows, r_ints, n_ro, pieces[1], s_ints[t, 3])
                     n_ro += 1
             elif st[t] < mid and not s_split[t]:  # kept whole on the left
-                _move(s_rows, t, l_rows, n_lo)
+                copy_row(s_rows, t, l_rows, n_lo)
                 n_lo += 1
             else:  # kept whole on the right, or no part found (then it goes right)
-                _move(s_rows, t, r_rows, n_ro)
+                copy_row(s_rows, t, r_rows, n_ro)
                 n_ro += 1
         g0 = b + n_dl
         for t in range(n_lo):
-            _move(l_rows, t, rows, g0 + t)
+            copy_row(l_rows, t, rows, g0 + t)
             _centroid_into(children_cb[0], l_rows, t)
         for t in range(n_ro):
             _centroid_into(children_cb[1], r_rows, t)
@@ -587,9 +574,9 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
             if n_right > d_cap:
                 raise RuntimeError("split partition: a right set larger than the room planned for it")
             for t in range(n_ro):
-                _move(r_rows, t, d_rows, d + t)
+                copy_row(r_rows, t, d_rows, d + t)
             for t in range(n_dr):
-                _move(rows, r0 + t, d_rows, d + n_ro + t)
+                copy_row(rows, r0 + t, d_rows, d + n_ro + t)
             children[0, 0] = b
             children[0, 1] = n_left
             children[0, 2] = cap
@@ -604,7 +591,7 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
         for t in range(n_ro):
             if q == r0:
                 q = e
-            _move(r_rows, t, rows, q)
+            copy_row(r_rows, t, rows, q)
             q += 1
     # rebalance the free space between the children, in proportion to their sizes: the right set
     # starts free_left rows later. Its order is free, so only its first rows move, to its end
@@ -616,7 +603,7 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
     src = b + n_left
     dst = b + n_left + max(n_right, free_left)
     for t in range(k):
-        _move(rows, src + t, rows, dst + t)
+        copy_row(rows, src + t, rows, dst + t)
     children[0, 0] = b
     children[0, 1] = n_left
     children[0, 2] = n_left + free_left

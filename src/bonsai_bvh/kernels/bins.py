@@ -54,6 +54,20 @@ def pack_row(lower, upper, face, i, rows, k, ints):
 
 
 @inline
+def copy_row(src, r, dst, q):
+    """``dst[q] = src[r]`` for 32-byte rows: one vector load and store."""
+    store8f(dst, ROW * q, load8f(src, ROW * r))
+
+
+@inline
+def swap_rows(rows, i, j):
+    """Exchange rows ``i`` and ``j``: two vector loads and stores."""
+    ri = load8f(rows, ROW * i)
+    store8f(rows, ROW * i, load8f(rows, ROW * j))
+    store8f(rows, ROW * j, ri)
+
+
+@inline
 def unpack_row(rows, k, ints, lower, upper, face, i):
     for a in range(3):
         lower[i, a] = -rows[k, a]
@@ -349,10 +363,7 @@ def _partition_rows(rows, b, e, axis, by_bins, cmin, scale, nb, split, child_cb)
         if i >= j:
             break
         # row i belongs right and row j left: exchange them, then grow each side by its new row
-        ri = load8f(rows, ROW * i)
-        rj = load8f(rows, ROW * j)
-        store8f(rows, ROW * i, rj)
-        store8f(rows, ROW * j, ri)
+        swap_rows(rows, i, j)
         c = centroid4(rows, i)
         l_lo = vmin(c, l_lo)
         l_hi = vmax(c, l_hi)

@@ -165,13 +165,20 @@ def clip_box(x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, l0, l1, l2, h0, h1, h2
 
 
 @kernel
-def split_reference(vertices, faces, face, axis, p, ref_lo, ref_hi, out):
-    """``clip_box`` for triangle ``face`` of the mesh and a reference box given as two ``(3,)``
-    float32 arrays: writes ``out[0]`` (the part below, ``x <= p``) and ``out[1]`` (above) as 6 floats
-    each (lower xyz, upper xyz) and returns ``(left_ok, right_ok)``."""
+def split_face_box(vertices, faces, face, axis, p, l0, l1, l2, h0, h1, h2, out):
+    """``clip_box`` for triangle ``face`` of the mesh and the reference box ``l, h`` (scalars):
+    writes ``out[0]`` (the part below, ``x <= p``) and ``out[1]`` (above) as 6 floats each (lower
+    xyz, upper xyz) and returns ``(left_ok, right_ok)``."""
     x0, y0, z0, x1, y1, z1, x2, y2, z2 = tri_coords(vertices, faces, face)
     lok, rok, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5 = clip_box(
-        x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, ref_lo[0], ref_lo[1], ref_lo[2], ref_hi[0], ref_hi[1], ref_hi[2])
+        x0, y0, z0, x1, y1, z1, x2, y2, z2, axis, p, l0, l1, l2, h0, h1, h2)
     out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5] = a0, a1, a2, a3, a4, a5
     out[1, 0], out[1, 1], out[1, 2], out[1, 3], out[1, 4], out[1, 5] = b0, b1, b2, b3, b4, b5
     return lok, rok
+
+
+@kernel
+def split_reference(vertices, faces, face, axis, p, ref_lo, ref_hi, out):
+    """:func:`split_face_box` for a reference box given as two ``(3,)`` float32 arrays."""
+    return split_face_box(vertices, faces, face, axis, p, ref_lo[0], ref_lo[1], ref_lo[2], ref_hi[0], ref_hi[1],
+                          ref_hi[2], out)
