@@ -810,19 +810,29 @@ class _Ledger:
         self.now -= int(nbytes)
 
 
-def _segments(level: np.ndarray, ranges: np.ndarray, level_cb: np.ndarray):
-    """``(segment, rows, ranges, centroid bounds)`` for every segment that a level's groups lie in:
-    their rows of the level and those rows of ``ranges`` and ``level_cb``; ``rows`` is None when
-    there is one segment (then the level's arrays themselves are passed)."""
-    seg = level[:, 0]
-    s0 = int(seg[0])
-    if (seg == s0).all():
-        return [(s0, None, ranges, level_cb)]
-    out = []
-    for s in np.unique(seg):
-        idx = np.flatnonzero(seg == s)
-        out.append((int(s), idx, np.ascontiguousarray(ranges[idx]), np.ascontiguousarray(level_cb[idx])))
-    return out
+@kernel
+def by_segment(level, n_segs):
+    """A level's groups by segment: ``(order, start)``, int64, where the groups that lie in
+    segment ``s`` are ``order[start[s]:start[s + 1]]`` (ascending)."""
+    start = np.zeros(n_segs + 1, np.int64)
+    for g in range(level.shape[0]):
+        start[level[g, 0] + 1] += 1
+    for s in range(n_segs):
+        start[s + 1] += start[s]
+    fill = start[:n_segs].copy()
+    order = np.empty(level.shape[0], np.int64)
+    for g in range(level.shape[0]):
+        s = level[g, 0]
+        order[fill[s]] = g
+        fill[s] += 1
+    return order, start
+
+
+def _segments(level: np.ndarray, n_segs: int):
+    """``(segment, groups)`` for every segment that a level's groups lie in: their rows of the
+    level (int64, ascending)."""
+    order, start = by_segment(level, n_segs)
+    return [(s, order[start[s]:start[s + 1]]) for s in range(n_segs) if start[s + 1] > start[s]]
 
 
 @kernel
@@ -987,29 +997,24 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         children_cb = np.empty((2 * n_g, 6), np.float32)
         scratch = sum(a.nbytes for a in (dec, ranges, out_b, out_cap, children, children_cb)) + (side.nbytes if fused else 0)
         ledger.alloc(scratch)
-        parts = _segments(level, ranges, level_cb)
+        parts = _segments(level, len(segs))
         pieces, piece_bytes = [], []  # one_pass: per segment, the straddlers' clipped parts (pass_level's result)
         # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
-        for s, idx, part_r, part_cb in parts:
+        whole = len(parts) == 1  # then the level's arrays are those of the segment's groups
+        for s, idx in parts:
             *refs_s, fl = segs[s]
-            whole = idx is None
-            args = (*refs_s, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink))
-            if fused:
-                if whole:
-                    pieces.append(pass_level(*args, fl, dec, side))
-                else:
-                    sub = np.empty((idx.size, N_PASS), np.float64)
-                    sub_side = np.empty((idx.size, 4, 6), np.float32)
-                    pieces.append(pass_level(*args, fl, sub, sub_side))
-                    side[idx] = sub_side
-                    dec[idx] = sub
+            if fused:  # the level's arrays, read and written at the rows of the segment's groups
+                pieces.append(pass_level(*refs_s, vertices, faces, ranges, level_cb, idx, t_max, mode_i, float(huge),
+                                         bool(shrink), fl, dec, side))
                 piece_bytes.append(sum(a.nbytes for a in pieces[-1]))
                 ledger.alloc(piece_bytes[-1])
                 n_straddlers += int(pieces[-1][0].shape[0])
                 straddler_bytes += piece_bytes[-1]
                 continue
+            part_r = ranges if whole else np.ascontiguousarray(ranges[idx])
+            part_cb = level_cb if whole else np.ascontiguousarray(level_cb[idx])
+            args = (*refs_s, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink), bool(aside))
             sub = np.empty((n_g if whole else idx.size, N_DEC), np.float64)
-            args = args + (bool(aside),)
             if planes > 0:
                 cand_flags = np.zeros((3, fl.shape[0]), np.uint8)
                 ledger.alloc(cand_flags.nbytes)
@@ -1037,28 +1042,25 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
             new_seg = len(segs) - 1
         # 3. carry the decisions out (FINAL groups are skipped by the kernels)
         *dest, _ = segs[new_seg] if new_seg >= 0 else segs[0]
-        for q, (s, idx, part_r, _) in enumerate(parts):
+        for q, (s, idx) in enumerate(parts):
             *refs_s, fl = segs[s]
-            whole = idx is None
-            if whole:
-                sub_dec, sub_b, sub_cap, sub_c, sub_cb = dec, out_b, out_cap, children, children_cb
-            else:
-                sub_dec = np.ascontiguousarray(dec[idx])
-                sub_b, sub_cap = out_b[idx], out_cap[idx]
-                sub_c = np.zeros((2 * idx.size, 3), np.int64)
-                sub_cb = np.empty((2 * idx.size, 6), np.float32)
             if fused:
-                finish_level(*refs_s, part_r, sub_dec, sub_b, sub_cap, fl,
-                             side if whole else np.ascontiguousarray(side[idx]), *pieces[q], *dest, sub_c, sub_cb)
+                finish_level(*refs_s, ranges, idx, dec, out_b, out_cap, fl, side,
+                             *pieces[q], *dest, children, children_cb)
                 ledger.free(piece_bytes[q])
-            else:
-                apply_level(*refs_s, vertices, faces, part_r, np.ascontiguousarray(sub_dec[:, :N_DEC]), sub_b,
-                            sub_cap, fl, *dest, sub_c, sub_cb)
-            if not whole:
-                children[2 * idx] = sub_c[0::2]
-                children[2 * idx + 1] = sub_c[1::2]
-                children_cb[2 * idx] = sub_cb[0::2]
-                children_cb[2 * idx + 1] = sub_cb[1::2]
+                continue
+            if whole:
+                apply_level(*refs_s, vertices, faces, ranges, np.ascontiguousarray(dec[:, :N_DEC]), out_b, out_cap,
+                            fl, *dest, children, children_cb)
+                continue
+            sub_c = np.zeros((2 * idx.size, 3), np.int64)
+            sub_cb = np.empty((2 * idx.size, 6), np.float32)
+            apply_level(*refs_s, vertices, faces, np.ascontiguousarray(ranges[idx]),
+                        np.ascontiguousarray(dec[idx, :N_DEC]), out_b[idx], out_cap[idx], fl, *dest, sub_c, sub_cb)
+            children[2 * idx] = sub_c[0::2]
+            children[2 * idx + 1] = sub_c[1::2]
+            children_cb[2 * idx] = sub_cb[0::2]
+            children_cb[2 * idx + 1] = sub_cb[1::2]
         # 4. the next level: the children of the groups that were split; the others are final
         old = level.nbytes + level_cb.nbytes
         level, level_cb, done = next_level(level, dec, out_b, new_seg, children, children_cb)

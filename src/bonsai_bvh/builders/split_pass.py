@@ -408,22 +408,33 @@ def decide_straddlers(rows, vertices, faces, n, axis, plane2, mid, n_dl, n_dr, s
     out[D_RIGHT] = n_dr + n_or
 
 
+@inline
+def _largest_first(groups, sel):
+    """Positions in ``sel`` of its groups, largest first."""
+    sizes = np.empty(sel.shape[0], np.int64)
+    for j in range(sel.shape[0]):
+        sizes[j] = -groups[sel[j], 1]
+    return np.argsort(sizes)
+
+
 @parallel_kernel
-def pass_level(rows, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, flags, out, side_cb):
-    """Steps 1-4 (:func:`pass_group`, :func:`decide_straddlers`) for every group ``(b, n, cap)`` of
-    a level in one segment (its 32-byte rows and flags): ``out`` gets one row of ``N_PASS`` decisions per group, ``side_cb`` one
-    ``(4, 6)`` block (the boxes of DL and DR, the centroid bounds of the two sides' disjoint
-    rows). The groups are taken largest first (a level often holds one group far larger than the
-    others; the order changes no result).
+def pass_level(rows, vertices, faces, groups, groups_cb, sel, t_max, mode, huge, shrink, flags, out, side_cb):
+    """Steps 1-4 (:func:`pass_group`, :func:`decide_straddlers`) for the groups ``sel`` (int64
+    indices into the level's ``groups`` ``(b, n, cap)`` and ``groups_cb``) that lie in one segment
+    (its 32-byte rows and flags): row ``g`` of ``out`` gets group ``g``'s ``N_PASS`` decisions, and
+    ``side_cb[g]`` its ``(4, 6)`` block (the boxes of DL and DR, the centroid bounds of the two
+    sides' disjoint rows); the arrays are the whole level's, so a level in several segments needs
+    no copies. The groups are taken largest first (a level often holds one group far larger than
+    the others; the order changes no result).
 
     Returns the straddlers for :func:`finish_level`: ``(rows, parts, l_ok, r_ok, first)``, int64
-    ``(S,)``, float32 ``(S, 2, 6)``, bool ``(S,)`` twice and int64 ``(G + 1,)``, where group
-    ``g``'s straddlers, ascending by row, are entries ``[first[g], first[g + 1])``: their rows and
-    clipped parts. The passes run first and count the straddlers, then the decisions, each
-    group's into its entries (clipping a straddler again in the finish took about a third of the
-    finish on Crytek Sponza)."""
-    n_g = groups.shape[0]
-    order = np.argsort(-groups[:, 1])
+    ``(S,)``, float32 ``(S, 2, 6)``, bool ``(S,)`` twice and int64 ``(len(sel) + 1,)``, where the
+    straddlers of group ``sel[j]``, ascending by row, are entries ``[first[j], first[j + 1])``:
+    their rows and clipped parts. The passes run first and count the straddlers, then the
+    decisions, each group's into its entries (clipping a straddler again in the finish took about
+    a third of the finish on Crytek Sponza)."""
+    n_g = sel.shape[0]
+    order = _largest_first(groups, sel)
     p_axis = np.empty(n_g, np.int64)
     p_plane = np.empty(n_g, np.float32)
     p_mid = np.empty(n_g, np.int64)
@@ -436,16 +447,17 @@ def pass_level(rows, vertices, faces, groups, groups_cb, t_max, mode, huge, shri
             k = next_task(counter, n_g)
             if k < 0:
                 break
-            g = order[k]
+            j = order[k]
+            g = sel[j]
             axis, plane2, mid, n_dl, n_dr, m = pass_group(rows, groups[g, 0], groups[g, 1], groups_cb[g], t_max,
                                                           flags, side_cb[g])
-            p_axis[g], p_plane[g], p_mid[g], p_dl[g], p_dr[g] = axis, plane2, mid, n_dl, n_dr
+            p_axis[j], p_plane[j], p_mid[j], p_dl[j], p_dr[j] = axis, plane2, mid, n_dl, n_dr
             if axis < 0:
                 for c in range(N_PASS):
                     out[g, c] = 0.0
                 out[g, D_ACTION] = FINAL
             else:
-                n_st[g] = m
+                n_st[j] = m
     first = np.zeros(n_g + 1, np.int64)
     for g in range(n_g):
         first[g + 1] = first[g] + n_st[g]
@@ -460,16 +472,17 @@ def pass_level(rows, vertices, faces, groups, groups_cb, t_max, mode, huge, shri
             k = next_task(counter, n_g)
             if k < 0:
                 break
-            g = order[k]
-            if p_axis[g] < 0:
+            j = order[k]
+            if p_axis[j] < 0:
                 continue
+            g = sel[j]
             b = groups[g, 0]
             n = groups[g, 1]
-            f0 = first[g]
-            f1 = first[g + 1]
+            f0 = first[j]
+            f1 = first[j + 1]
             st = st_rows[f0:f1]
             st[:] = marked_rows(flags, b, b + n)
-            decide_straddlers(rows, vertices, faces, n, p_axis[g], p_plane[g], p_mid[g], p_dl[g], p_dr[g], st, mode,
+            decide_straddlers(rows, vertices, faces, n, p_axis[j], p_plane[j], p_mid[j], p_dl[j], p_dr[j], st, mode,
                               huge, shrink, flags, side_cb[g], out[g], parts[f0:f1], l_ok[f0:f1], r_ok[f0:f1])
     return st_rows, parts, l_ok, r_ok, first
 
@@ -613,27 +626,30 @@ def finish_group(rows, b, n, cap, action, mid, flags, side_cb, st, parts, l_ok, 
 
 
 @parallel_kernel
-def finish_level(rows, groups, decisions, out_b, out_cap, flags, side_cb, st_rows, parts, l_ok, r_ok, first, d_rows,
-                 children, children_cb):
-    """:func:`finish_group` for every group of a level in one segment (its 32-byte rows and
-    flags) that is split (action KEEP or SPLIT); ``out_b[g] >= 0`` sends the right set of group
-    ``g`` to ``d_rows`` at ``out_b[g]`` (``out_cap[g]`` rows). ``st_rows``, ``parts``,
-    ``l_ok``, ``r_ok``, ``first``: the straddlers as :func:`pass_level` returned them. The groups
-    are taken largest first, as in :func:`pass_level`."""
-    n_g = groups.shape[0]
-    order = np.argsort(-groups[:, 1])
+def finish_level(rows, groups, sel, decisions, out_b, out_cap, flags, side_cb, st_rows, parts, l_ok, r_ok, first,
+                 d_rows, children, children_cb):
+    """:func:`finish_group` for the groups ``sel`` of a level (indices into its arrays, as for
+    :func:`pass_level`) that lie in one segment (its 32-byte rows and flags) and are split (action
+    KEEP or SPLIT); ``out_b[g] >= 0`` sends the right set of group ``g`` to ``d_rows`` at
+    ``out_b[g]`` (``out_cap[g]`` rows); its children go to rows ``2 g, 2 g + 1`` of ``children``
+    and ``children_cb``. ``st_rows``, ``parts``, ``l_ok``, ``r_ok``, ``first``: the straddlers as
+    :func:`pass_level` returned them for ``sel``. The groups are taken largest first, as in
+    :func:`pass_level`."""
+    n_g = sel.shape[0]
+    order = _largest_first(groups, sel)
     counter = new_counter()
     for _w in prange(workers(n_g)):
         while True:
             k = next_task(counter, n_g)
             if k < 0:
                 break
-            g = order[k]
+            j = order[k]
+            g = sel[j]
             a = int(decisions[g, D_ACTION])
             if a == FINAL:
                 continue
-            f0 = first[g]
-            f1 = first[g + 1]
+            f0 = first[j]
+            f1 = first[j + 1]
             finish_group(rows, groups[g, 0], groups[g, 1], groups[g, 2], a, int(decisions[g, D_MID]), flags,
                          side_cb[g], st_rows[f0:f1], parts[f0:f1], l_ok[f0:f1], r_ok[f0:f1], d_rows, out_b[g],
                          out_cap[g], children[2 * g:2 * g + 2], children_cb[2 * g:2 * g + 2])
