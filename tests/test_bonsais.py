@@ -269,25 +269,27 @@ def test_candidate_planes_in_parallel_decide_as_one_group_at_a_time(mode):
     cbs = np.empty((len(groups), 6), np.float32)
     for g, (b, m, _) in enumerate(groups):
         centroid_bounds(lo, hi, b, b + m, cbs[g])
-    for sel in ([0], [1, 2, 3, 4]):
-        gs, cb = np.ascontiguousarray(groups[sel]), np.ascontiguousarray(cbs[sel])
+    for sel in ([0], [1, 2, 3, 4], [4, 2]):  # the groups of one segment: indices into the level's arrays
+        sel = np.array(sel, np.int64)
         flags = np.zeros(n, np.uint8)
-        out = np.empty((len(sel), N_DEC), np.float64)
-        decide_level_planes(lo, hi, fc, v, f, gs, cb, 8, MODES[mode], np.inf, False, False, 16, flags,
+        out = np.full((len(groups), N_DEC + 1), np.nan)  # the level's decisions (split_pass's N_PASS columns)
+        decide_level_planes(lo, hi, fc, v, f, groups, cbs, sel, 8, MODES[mode], np.inf, False, False, 16, flags,
                             np.zeros((3, n), np.uint8), out)
-        for g in range(len(sel)):
-            b, m = gs[g, 0], gs[g, 1]
+        assert np.isnan(out[np.setdiff1d(np.arange(len(groups)), sel)]).all(), "rows of other groups written"
+        assert np.isnan(out[:, N_DEC]).all(), "a column past N_DEC written"
+        for g in sel:
+            b, m = groups[g, 0], groups[g, 1]
             one_flags = np.zeros(n, np.uint8)
             one = np.empty(N_DEC, np.float64)
-            decide_group(lo, hi, fc, v, f, b, m, cb[g], 8, MODES[mode], np.inf, False, False, 16, one_flags,
+            decide_group(lo, hi, fc, v, f, b, m, cbs[g], 8, MODES[mode], np.inf, False, False, 16, one_flags,
                          np.empty((10, 6), np.float32), one, np.empty(N_DEC, np.float64))
-            np.testing.assert_array_equal(out[g], one)
+            np.testing.assert_array_equal(out[g, :N_DEC], one)
             if one[0] == 1:  # a split: the flags of the plane's straddlers (the only ones read)
                 axis, p = int(one[1]), np.float32(one[2]) * np.float32(0.5)
                 st = (lo[b:b + m, axis] < p) & (p < hi[b:b + m, axis])
                 assert st.any()
                 np.testing.assert_array_equal(flags[b:b + m][st], one_flags[b:b + m][st])
-        assert (out[:, 0] == 1).any(), "the test should see splits"
+        assert (out[sel, 0] == 1).any(), "the test should see splits"
 
 
 def test_split_pieces_beyond_the_planned_room_raise():

@@ -264,3 +264,17 @@ def test_split_row_equals_split_reference():
                         np.testing.assert_array_equal(got[k], want[k])
                 n_two += a[0] and a[1]
     assert n_two > 50
+
+
+def test_groups_by_segment_equal_a_stable_sort():
+    """``split_partition.by_segment`` (a counting sort of a level's groups by segment) against
+    numpy's stable argsort, segments left empty included."""
+    from bonsai_bvh.builders.split_partition import by_segment
+
+    rng = np.random.default_rng(3)
+    for n_g, n_segs in ((1, 1), (5, 1), (40, 3), (200, 9)):
+        level = np.zeros((n_g, 4), np.int64)
+        level[:, 0] = rng.integers(0, max(1, n_segs - 1), n_g)  # the last segment stays empty
+        order, start = by_segment(level, n_segs)
+        np.testing.assert_array_equal(order, np.argsort(level[:, 0], kind="stable"))
+        np.testing.assert_array_equal(start, np.concatenate([[0], np.cumsum(np.bincount(level[:, 0], minlength=n_segs))]))

@@ -474,17 +474,19 @@ def decide_group(lower, upper, face, vertices, faces, b, n, cb, t_max, mode, hug
 
 
 @parallel_kernel
-def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, aside, n_planes,
-                 flags, out):
-    """``decide_group`` for every group ``(b, n, cap)`` of a level (in one segment); ``out`` gets
-    one row of ``N_DEC`` decisions per group."""
-    n_g = groups.shape[0]
+def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, sel, t_max, mode, huge, shrink, aside,
+                 n_planes, flags, out):
+    """``decide_group`` for the groups ``sel`` (int64 indices into the level's ``groups``
+    ``(b, n, cap)`` and ``groups_cb``) that lie in one segment; row ``g`` of ``out`` (the level's
+    decisions, at least ``N_DEC`` columns) gets group ``g``'s ``N_DEC`` decisions."""
+    n_g = sel.shape[0]
     counter = new_counter()
     for _w in prange(workers(n_g)):
         while True:
-            g = next_task(counter, n_g)
-            if g < 0:
+            j = next_task(counter, n_g)
+            if j < 0:
                 break
+            g = sel[j]
             boxes = np.empty((10, 6), np.float32)
             trial = np.empty(N_DEC, np.float64)
             decide_group(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], groups_cb[g], t_max, mode,
@@ -492,15 +494,16 @@ def decide_level(lower, upper, face, vertices, faces, groups, groups_cb, t_max, 
 
 
 @parallel_kernel
-def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, t_max, mode, huge, shrink, aside,
-                        n_planes, flags, cand_flags, out):
+def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, sel, t_max, mode, huge, shrink,
+                        aside, n_planes, flags, cand_flags, out):
     """``decide_level`` for a level with ``n_planes > 0`` candidate planes: the same decisions
     (those of ``decide_group``), with the work spread over (group, candidate) pairs rather than
     groups, since these are the top levels, of one to a few large groups. Three steps, each a
     ``prange``: the candidate planes (midpoint and object bins in one task, spatial bins in
     another), the evaluation of each candidate on its own flags (``cand_flags (3, rows)`` uint8
-    scratch), then the cheapest per group and its flags copied to ``flags``."""
-    n_g = groups.shape[0]
+    scratch), then the cheapest per group and its flags copied to ``flags``. ``sel`` and ``out``
+    as for :func:`decide_level`; the candidates and trials are kept by position in ``sel``."""
+    n_g = sel.shape[0]
     cand_axis = np.full((n_g, 3), -1, np.int64)
     cand_plane = np.zeros((n_g, 3), np.float32)
     n_task = 2 * n_g
@@ -510,7 +513,8 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
             task = next_task(counter, n_task)
             if task < 0:
                 break
-            g = task // 2
+            j = task // 2
+            g = sel[j]
             b = groups[g, 0]
             n = groups[g, 1]
             if n <= t_max:
@@ -518,13 +522,13 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
             cb = groups_cb[g]
             if task % 2 == 1:  # the spatial bins, the longer task, go first
                 a0, p0 = midpoint_plane(cb)
-                cand_axis[g, 0] = a0
-                cand_plane[g, 0] = p0
+                cand_axis[j, 0] = a0
+                cand_plane[j, 0] = p0
                 oa, op, _ = object_plane(lower, upper, b, n, cb, n_planes)
-                cand_axis[g, 1] = oa
-                cand_plane[g, 1] = op
+                cand_axis[j, 1] = oa
+                cand_plane[j, 1] = op
             else:
-                cand_axis[g, 2], cand_plane[g, 2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
+                cand_axis[j, 2], cand_plane[j, 2] = spatial_plane(lower, upper, face, vertices, faces, b, n, n_planes)
     trials = np.zeros((n_g, 3, N_DEC), np.float64)
     n_task = 3 * n_g
     counter = new_counter()
@@ -533,32 +537,34 @@ def decide_level_planes(lower, upper, face, vertices, faces, groups, groups_cb, 
             task = next_task(counter, n_task)
             if task < 0:
                 break
-            g = task // 3
+            j = task // 3
+            g = sel[j]
             c = 2 - task % 3  # the spatial candidate, the longest to evaluate, first
             # all centroids in one point: the group stays whole (see decide_group)
-            if groups[g, 1] <= t_max or cand_axis[g, 0] < 0 or cand_axis[g, c] < 0:
+            if groups[g, 1] <= t_max or cand_axis[j, 0] < 0 or cand_axis[j, c] < 0:
                 continue
             boxes = np.empty((10, 6), np.float32)
-            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],
-                           cand_plane[g, c], mode, huge, shrink, aside, cand_flags[c], boxes, trials[g, c])
-    for g in prange(n_g):  # 3. the cheapest, chosen as decide_group does (first of equal costs)
+            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[j, c],
+                           cand_plane[j, c], mode, huge, shrink, aside, cand_flags[c], boxes, trials[j, c])
+    for j in prange(n_g):  # 3. the cheapest, chosen as decide_group does (first of equal costs)
+        g = sel[j]
         for k in range(N_DEC):
             out[g, k] = 0.0
         out[g, D_ACTION] = FINAL
-        if groups[g, 1] <= t_max or cand_axis[g, 0] < 0:
+        if groups[g, 1] <= t_max or cand_axis[j, 0] < 0:
             continue
         best = np.inf
         best_c = -1
         for c in range(3):
-            if cand_axis[g, c] < 0 or trials[g, c, D_ACTION] == FINAL:
+            if cand_axis[j, c] < 0 or trials[j, c, D_ACTION] == FINAL:
                 continue
-            cost = trials[g, c, D_SPLIT] if trials[g, c, D_ACTION] == SPLIT else trials[g, c, D_KEEP]
+            cost = trials[j, c, D_SPLIT] if trials[j, c, D_ACTION] == SPLIT else trials[j, c, D_KEEP]
             if cost < best:
                 best = cost
                 best_c = c
         if best_c >= 0:
             for k in range(N_DEC):
-                out[g, k] = trials[g, best_c, k]
+                out[g, k] = trials[j, best_c, k]
             for r in range(groups[g, 0], groups[g, 0] + groups[g, 1]):
                 flags[r] = cand_flags[best_c, r]
 
@@ -696,18 +702,21 @@ def apply_group_out(lower, upper, face, vertices, faces, b, n, cap, axis, plane2
 
 
 @parallel_kernel
-def apply_level(lower, upper, face, vertices, faces, groups, decisions, out_b, out_cap, flags, d_lower, d_upper,
+def apply_level(lower, upper, face, vertices, faces, groups, sel, decisions, out_b, out_cap, flags, d_lower, d_upper,
                 d_face, children, children_cb):
     """``apply_group`` (or ``apply_group_out`` where ``out_b >= 0``: the right set goes to the new
-    segment ``d_*`` at ``out_b``, ``out_cap`` rows) for every group of a level in one segment that
-    is split (action KEEP or SPLIT)."""
-    n_g = groups.shape[0]
+    segment ``d_*`` at ``out_b``, ``out_cap`` rows) for the groups ``sel`` of a level (indices into
+    its arrays, as for :func:`decide_level`) that lie in one segment and are split (action KEEP or
+    SPLIT); group ``g``'s children go to rows ``2 g, 2 g + 1`` of ``children`` and
+    ``children_cb``."""
+    n_g = sel.shape[0]
     counter = new_counter()
     for _w in prange(workers(n_g)):
         while True:
-            g = next_task(counter, n_g)
-            if g < 0:
+            j = next_task(counter, n_g)
+            if j < 0:
                 break
+            g = sel[j]
             a = int(decisions[g, D_ACTION])
             if a == FINAL:
                 continue
@@ -1000,33 +1009,23 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         parts = _segments(level, len(segs))
         pieces, piece_bytes = [], []  # one_pass: per segment, the straddlers' clipped parts (pass_level's result)
         # 1. decide every group (one_pass: partition by centroid and decide on the straddlers)
-        whole = len(parts) == 1  # then the level's arrays are those of the segment's groups
-        for s, idx in parts:
+        for s, idx in parts:  # the level's arrays, read and written at the rows of the segment's groups
             *refs_s, fl = segs[s]
-            if fused:  # the level's arrays, read and written at the rows of the segment's groups
-                pieces.append(pass_level(*refs_s, vertices, faces, ranges, level_cb, idx, t_max, mode_i, float(huge),
-                                         bool(shrink), fl, dec, side))
+            args = (*refs_s, vertices, faces, ranges, level_cb, idx, t_max, mode_i, float(huge), bool(shrink))
+            if fused:
+                pieces.append(pass_level(*args, fl, dec, side))
                 piece_bytes.append(sum(a.nbytes for a in pieces[-1]))
                 ledger.alloc(piece_bytes[-1])
                 n_straddlers += int(pieces[-1][0].shape[0])
                 straddler_bytes += piece_bytes[-1]
-                continue
-            part_r = ranges if whole else np.ascontiguousarray(ranges[idx])
-            part_cb = level_cb if whole else np.ascontiguousarray(level_cb[idx])
-            args = (*refs_s, vertices, faces, part_r, part_cb, t_max, mode_i, float(huge), bool(shrink), bool(aside))
-            sub = np.empty((n_g if whole else idx.size, N_DEC), np.float64)
-            if planes > 0:
+            elif planes > 0:
                 cand_flags = np.zeros((3, fl.shape[0]), np.uint8)
                 ledger.alloc(cand_flags.nbytes)
-                decide_level_planes(*args, planes, fl, cand_flags, sub)
+                decide_level_planes(*args, bool(aside), planes, fl, cand_flags, dec)
                 ledger.free(cand_flags.nbytes)
                 del cand_flags
             else:
-                decide_level(*args, 0, fl, sub)
-            if whole:
-                dec[:, :N_DEC] = sub
-            else:
-                dec[idx, :N_DEC] = sub
+                decide_level(*args, bool(aside), 0, fl, dec)
         # 2. the reference cap, the counts and the room of the right sets that need a new segment
         total, seg_rows, k_split, k_keep, k_huge, k_shrunk = plan_level(ranges, dec, total, cap_total,
                                                                          float(growth), out_b, out_cap)
@@ -1045,22 +1044,12 @@ def split_partition(refs, geometry, t_max: int, growth: float, max_references: f
         for q, (s, idx) in enumerate(parts):
             *refs_s, fl = segs[s]
             if fused:
-                finish_level(*refs_s, ranges, idx, dec, out_b, out_cap, fl, side,
-                             *pieces[q], *dest, children, children_cb)
+                finish_level(*refs_s, ranges, idx, dec, out_b, out_cap, fl, side, *pieces[q], *dest, children,
+                             children_cb)
                 ledger.free(piece_bytes[q])
-                continue
-            if whole:
-                apply_level(*refs_s, vertices, faces, ranges, np.ascontiguousarray(dec[:, :N_DEC]), out_b, out_cap,
-                            fl, *dest, children, children_cb)
-                continue
-            sub_c = np.zeros((2 * idx.size, 3), np.int64)
-            sub_cb = np.empty((2 * idx.size, 6), np.float32)
-            apply_level(*refs_s, vertices, faces, np.ascontiguousarray(ranges[idx]),
-                        np.ascontiguousarray(dec[idx, :N_DEC]), out_b[idx], out_cap[idx], fl, *dest, sub_c, sub_cb)
-            children[2 * idx] = sub_c[0::2]
-            children[2 * idx + 1] = sub_c[1::2]
-            children_cb[2 * idx] = sub_cb[0::2]
-            children_cb[2 * idx + 1] = sub_cb[1::2]
+            else:
+                apply_level(*refs_s, vertices, faces, ranges, idx, dec, out_b, out_cap, fl, *dest, children,
+                            children_cb)
         # 4. the next level: the children of the groups that were split; the others are final
         old = level.nbytes + level_cb.nbytes
         level, level_cb, done = next_level(level, dec, out_b, new_seg, children, children_cb)

@@ -459,8 +459,8 @@ def pass_level(rows, vertices, faces, groups, groups_cb, sel, t_max, mode, huge,
             else:
                 n_st[j] = m
     first = np.zeros(n_g + 1, np.int64)
-    for g in range(n_g):
-        first[g + 1] = first[g] + n_st[g]
+    for j in range(n_g):
+        first[j + 1] = first[j] + n_st[j]
     total = first[n_g]
     st_rows = np.empty(total, np.int64)
     parts = np.empty((total, 2, 6), np.float32)
