@@ -399,15 +399,15 @@ MUTANTS = [
            (("            ok_o &= (a0 <= lim) & (a1 <= lim) & (a2 <= lim)", "            ok_o &= (a0 == a0) & (a1 == a1) & (a2 == a2)"),),
            tests=["tests/test_api.py"], why="origins beyond 1.8e18 reach the kernels"),
     Mutant("parallel candidates without the spatial plane", "builders/split_partition.py",
-           (("            if cand_axis[g, c] < 0 or trials[g, c, D_ACTION] == FINAL:",
-             "            if cand_axis[g, c] < 0 or trials[g, c, D_ACTION] == FINAL or c == 2:"),),
+           (("            if cand_axis[j, c] < 0 or trials[j, c, D_ACTION] == FINAL:",
+             "            if cand_axis[j, c] < 0 or trials[j, c, D_ACTION] == FINAL or c == 2:"),),
            tests=["tests/test_bonsais.py", "tests/test_quality_pins.py"],
            why="bonsais' top levels never choose a spatial plane"),
     Mutant("parallel candidates all at the midpoint plane", "builders/split_partition.py",
-           (("            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, c],\n"
-             "                           cand_plane[g, c], ",
-             "            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[g, 0],\n"
-             "                           cand_plane[g, 0], "),),
+           (("            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[j, c],\n"
+             "                           cand_plane[j, c], ",
+             "            evaluate_plane(lower, upper, face, vertices, faces, groups[g, 0], groups[g, 1], cand_axis[j, 0],\n"
+             "                           cand_plane[j, 0], "),),
            tests=["tests/test_bonsais.py", "tests/test_quality_pins.py"], why="bonsais' top levels lose their candidate planes"),
     Mutant("leaf-range check off by one", "serialize.py",
            (("(fi + count.astype(np.int64) > r)", "(fi + count.astype(np.int64) > r + 1)"),),
